@@ -1,0 +1,27 @@
+"""``spf2 ingest``: raw drives to versioned frames/points/boxes tables."""
+
+from __future__ import annotations
+
+import typer
+
+from stages.core.store import ArtifactStore
+from stages.ingest.stage import IngestParams, run_ingest
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("ingest")
+    def ingest(
+        source: str = typer.Option(..., help="kitti-raw, kitti-odometry, nuscenes or folder."),
+        path: str = typer.Option(..., help="Root folder of the raw data."),
+        preset: str = typer.Option("paper-120x1024", help="Range-map preset."),
+        store: str = typer.Option("data/", help="Artifact store root (any fsspec URI)."),
+        dask_address: str = typer.Option(None, help="Dask scheduler address; default: a LocalCluster."),
+        strict: bool = typer.Option(False, help="Fail on a bad sequence instead of quarantining it."),
+    ) -> None:
+        """Ingest every sequence under PATH; the last line printed is the dataset artifact version."""
+        params = IngestParams(source=source, path=path, preset=preset, strict=strict, dask_address=dask_address)
+        dataset = run_ingest(ArtifactStore(store), params)
+        for record in dataset.meta["quarantined"]:
+            typer.echo(f"quarantined {record['sequence']}: {record['reason']}", err=True)
+        typer.echo(f"{len(dataset.meta['sequences'])} sequences ingested")
+        typer.echo(dataset.version)

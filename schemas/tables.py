@@ -1,0 +1,160 @@
+"""Arrow schemas of the ingest tables: ``frames``, ``points`` and ``boxes``.
+
+Coordinates are metres in the sensor frame of each scan; ``pose`` maps sensor to world as a
+row-major 4x4 matrix. A frames table carries its range-map spec (JSON) in the schema metadata.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pyarrow as pa
+
+from schemas.base import make_schema
+from stages.core.errors import InputError
+
+FRAMES_VERSION = 1
+POINTS_VERSION = 1
+BOXES_VERSION = 1
+RANGE_SPEC_KEY = b"spf2.range_spec"
+
+
+def frames_schema(spec_json: str) -> pa.Schema:
+    """Schema of a frames table whose range maps follow the range-map spec ``spec_json``.
+
+    The spec must give ``height`` and ``width``; the range and mask columns hold H*W values each,
+    row-major (row 0 = highest elevation bin, column 0 = azimuth bin at +180 deg, see rangemap).
+    """
+    spec = json.loads(spec_json)
+    pixels = int(spec["height"]) * int(spec["width"])
+    fields = [
+        pa.field("sequence", pa.string(), nullable=False),
+        pa.field("frame", pa.int32(), nullable=False),
+        pa.field("timestamp", pa.float64(), nullable=False),
+        pa.field("pose", pa.list_(pa.float64(), 16), nullable=False),
+        pa.field("range", pa.list_(pa.float32(), pixels), nullable=False),
+        pa.field("mask", pa.list_(pa.bool_(), pixels), nullable=False),
+        pa.field("num_points", pa.int32(), nullable=False),
+    ]
+    return make_schema("frames", FRAMES_VERSION, fields, {RANGE_SPEC_KEY: spec_json.encode()})
+
+
+POINTS = make_schema(
+    "points",
+    POINTS_VERSION,
+    [
+        pa.field("sequence", pa.string(), nullable=False),
+        pa.field("frame", pa.int32(), nullable=False),
+        pa.field("x", pa.float32(), nullable=False),
+        pa.field("y", pa.float32(), nullable=False),
+        pa.field("z", pa.float32(), nullable=False),
+        pa.field("intensity", pa.float32(), nullable=False),
+    ],
+)
+
+BOXES = make_schema(
+    "boxes",
+    BOXES_VERSION,
+    [
+        pa.field("sequence", pa.string(), nullable=False),
+        pa.field("frame", pa.int32(), nullable=False),
+        pa.field("track_id", pa.int64(), nullable=False),
+        pa.field("category", pa.string(), nullable=False),
+        *[pa.field(name, pa.float64(), nullable=False) for name in ("x", "y", "z", "l", "w", "h", "yaw")],
+        pa.field("score", pa.float32(), nullable=False),
+    ],
+)
+
+
+def range_spec_json(schema: pa.Schema) -> str:
+    """The range-map spec JSON stored in a frames schema; InputError when it is missing."""
+    meta = schema.metadata or {}
+    if RANGE_SPEC_KEY not in meta:
+        raise InputError("frames table has no range-map spec in its schema metadata (spf2.range_spec)")
+    return meta[RANGE_SPEC_KEY].decode()
+
+
+def _fixed_list(values: np.ndarray, value_type: pa.DataType) -> pa.FixedSizeListArray:
+    """(R, C) array -> fixed-size list array of R rows of C values."""
+    rows, width = values.shape
+    flat = pa.array(np.ascontiguousarray(values).reshape(-1), type=value_type)
+    return pa.FixedSizeListArray.from_arrays(flat, width)
+
+
+def frames_table(
+    spec_json: str,
+    sequence: str,
+    frames: np.ndarray,
+    timestamps: np.ndarray,
+    poses: np.ndarray,
+    ranges: np.ndarray,
+    masks: np.ndarray,
+    num_points: np.ndarray,
+) -> pa.Table:
+    """Build a frames table. Shapes: frames (F,), timestamps (F,) s, poses (F,4,4), ranges/masks (F,H,W)."""
+    count = len(frames)
+    schema = frames_schema(spec_json)
+    columns = [
+        pa.array([sequence] * count, pa.string()),
+        pa.array(frames, pa.int32()),
+        pa.array(timestamps, pa.float64()),
+        _fixed_list(np.asarray(poses, np.float64).reshape(count, 16), pa.float64()),
+        _fixed_list(np.asarray(ranges, np.float32).reshape(count, -1), pa.float32()),
+        _fixed_list(np.asarray(masks, bool).reshape(count, -1), pa.bool_()),
+        pa.array(num_points, pa.int32()),
+    ]
+    return pa.Table.from_arrays(columns, schema=schema)
+
+
+def points_table(sequence: str, frames: np.ndarray, points: np.ndarray) -> pa.Table:
+    """Build a points table. Shapes: frames (K,) frame index per point, points (K,4) x y z intensity."""
+    points = np.asarray(points, np.float32)
+    columns = [
+        pa.array(np.full(len(frames), sequence, dtype=object), pa.string()),
+        pa.array(frames, pa.int32()),
+        *[pa.array(points[:, i], pa.float32()) for i in range(4)],
+    ]
+    return pa.Table.from_arrays(columns, schema=POINTS)
+
+
+def boxes_table(
+    sequence: str,
+    frames: np.ndarray,
+    track_ids: np.ndarray,
+    categories: list[str] | np.ndarray,
+    boxes: np.ndarray,
+    scores: np.ndarray | None = None,
+) -> pa.Table:
+    """Build a boxes table. Shapes: frames/track_ids (B,), boxes (B,7) x y z l w h yaw, scores (B,)."""
+    boxes = np.asarray(boxes, np.float64).reshape(-1, 7)
+    count = len(boxes)
+    scores = np.ones(count, np.float32) if scores is None else np.asarray(scores, np.float32)
+    columns = [
+        pa.array([sequence] * count, pa.string()),
+        pa.array(frames, pa.int32()),
+        pa.array(track_ids, pa.int64()),
+        pa.array(list(categories), pa.string()),
+        *[pa.array(boxes[:, i], pa.float64()) for i in range(7)],
+        pa.array(scores, pa.float32()),
+    ]
+    return pa.Table.from_arrays(columns, schema=BOXES)
+
+
+def frames_arrays(table: pa.Table) -> dict[str, np.ndarray]:
+    """Decode a frames table into arrays: frame (F,), timestamp (F,), pose (F,4,4), range/mask (F,H,W)."""
+    spec = json.loads(range_spec_json(table.schema))
+    height, width = int(spec["height"]), int(spec["width"])
+    count = table.num_rows
+
+    def values(name: str) -> np.ndarray:
+        return table.column(name).combine_chunks().flatten().to_numpy(zero_copy_only=False)
+
+    return {
+        "frame": table.column("frame").to_numpy(),
+        "timestamp": table.column("timestamp").to_numpy(),
+        "pose": values("pose").reshape(count, 4, 4),
+        "range": values("range").reshape(count, height, width),
+        "mask": values("mask").astype(bool).reshape(count, height, width),
+        "num_points": table.column("num_points").to_numpy(),
+    }

@@ -1,0 +1,40 @@
+"""Compute resources: the Dask client for data-parallel stages and the torch device."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+from collections.abc import Iterator
+
+from dask.distributed import Client, LocalCluster
+
+log = logging.getLogger(__name__)
+
+
+@contextlib.contextmanager
+def dask_client(address: str | None = None, n_workers: int | None = None, processes: bool = True) -> Iterator[Client]:
+    """Connect to the scheduler at ``address``, or start a LocalCluster for the duration of the block.
+
+    ``n_workers`` defaults to the number of CPU cores (one thread each); ``processes=False`` runs the
+    workers as threads in this process (needed for in-memory stores such as ``memory://``).
+    """
+    if address:
+        with Client(address) as client:
+            yield client
+        return
+    workers = n_workers or max(1, os.cpu_count() or 1)
+    with LocalCluster(
+        n_workers=workers, threads_per_worker=1, processes=processes, dashboard_address=None
+    ) as cluster, Client(cluster) as client:
+        log.info("started a local Dask cluster with %d workers", workers)
+        yield client
+
+
+def torch_device(prefer: str = "auto") -> str:
+    """``cuda`` when asked for or available under ``auto``, else ``cpu``."""
+    import torch
+
+    if prefer == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    return prefer

@@ -1,0 +1,29 @@
+"""Typed configuration: the base model of every stage's parameters, and preset lookup."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import TypeVar
+
+from pydantic import BaseModel, ConfigDict
+
+from stages.core.errors import InputError
+
+T = TypeVar("T")
+
+
+class StageParams(BaseModel):
+    """Base of every stage parameter model: immutable, unknown fields refused.
+
+    The canonical JSON of an instance is hashed into the artifact version and saved in its manifest.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+def pick_preset(presets: Mapping[str, T], name: str, what: str) -> T:
+    """Return ``presets[name]``; an unknown name raises InputError listing the known ones."""
+    if name not in presets:
+        known = ", ".join(sorted(presets))
+        raise InputError(f"unknown {what} preset {name!r}; known presets: {known}")
+    return presets[name]

@@ -1,0 +1,425 @@
+"""Versioned, write-once artifact store on any fsspec file system.
+
+An artifact is the folder ``ROOT/<stage>/<version>/`` holding payload files and ``_MANIFEST.json``.
+The manifest is written last and is the commit marker: a folder without one is not an artifact.
+On a local file system the whole artifact is built in a temporary sibling folder and renamed into
+place, so a crash never leaves a half artifact; elsewhere (``memory://``, object stores) the payload
+is written first and the manifest last. A crashed build's leftovers are swept by the next build of
+the same version.
+
+``version`` = short sha256 of (stage, code version, canonical params, sorted input versions, extra
+key). A second run with the same inputs is a cache hit that calls no build function.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import uuid
+from collections.abc import Callable
+from typing import Any, BinaryIO
+
+import fsspec
+import pyarrow as pa
+import pyarrow.parquet as pq
+from fsspec.implementations.local import LocalFileSystem
+from pydantic import BaseModel
+
+from schemas.base import check_schema, validate_table
+from schemas.manifest import FileEntry, Manifest, build_manifest, canonical_params
+from stages.core.errors import ArtifactError
+
+log = logging.getLogger(__name__)
+
+MANIFEST = "_MANIFEST.json"
+ALIASES = "_aliases"
+SCRATCH = "_scratch"
+_TMP_PREFIX = ".tmp-"
+_VERSION_CHARS = 16
+
+
+def compute_version(
+    stage: str, code_version: str, params: BaseModel, inputs: list[str], extra_key: str | None = None
+) -> str:
+    """Return the content-addressed version of a stage run (16 hex characters)."""
+    payload = {
+        "stage": stage,
+        "code_version": code_version,
+        "params": canonical_params(params),
+        "inputs": sorted(inputs),
+        "extra_key": extra_key,
+    }
+    blob = json.dumps(payload, sort_keys=True, separators=(",", ":")).encode()
+    return hashlib.sha256(blob).hexdigest()[:_VERSION_CHARS]
+
+
+def _sha256_of(fs: fsspec.AbstractFileSystem, path: str) -> tuple[str, int]:
+    """Hash a stored file by reading it back in 8 MiB chunks; returns (hex digest, bytes)."""
+    digest = hashlib.sha256()
+    size = 0
+    with fs.open(path, "rb") as f:
+        while chunk := f.read(8 << 20):
+            digest.update(chunk)
+            size += len(chunk)
+    return digest.hexdigest(), size
+
+
+class Artifact:
+    """Read-only view of one published artifact."""
+
+    def __init__(self, fs: fsspec.AbstractFileSystem, path: str, manifest: Manifest) -> None:
+        self.fs = fs
+        self.path = path
+        self.manifest = manifest
+
+    @property
+    def version(self) -> str:
+        return self.manifest.version
+
+    @property
+    def stage(self) -> str:
+        return self.manifest.stage
+
+    @property
+    def params(self) -> dict[str, Any]:
+        return self.manifest.params
+
+    @property
+    def inputs(self) -> list[str]:
+        return self.manifest.inputs
+
+    @property
+    def meta(self) -> dict[str, Any]:
+        return self.manifest.meta
+
+    @property
+    def files(self) -> list[str]:
+        return [entry.name for entry in self.manifest.files]
+
+    def file_path(self, name: str) -> str:
+        """Full path of payload file ``name`` on the store's file system."""
+        if name not in self.files:
+            raise ArtifactError(f"artifact {self.stage}/{self.version} has no file {name!r}; it has {self.files}")
+        return f"{self.path}/{name}"
+
+    def local_path(self, name: str) -> str:
+        """Local file-system path of ``name`` (only for stores on the local disk)."""
+        if not isinstance(self.fs, LocalFileSystem):
+            raise ArtifactError(f"artifact {self.version} is not on the local file system")
+        return self.file_path(name)
+
+    def open(self, name: str, mode: str = "rb") -> BinaryIO:
+        if "w" in mode or "a" in mode:
+            raise ArtifactError(f"artifact {self.stage}/{self.version} is write-once; cannot open {name!r} for writing")
+        return self.fs.open(self.file_path(name), mode)
+
+    def read_bytes(self, name: str) -> bytes:
+        with self.open(name) as f:
+            return f.read()
+
+    def read_json(self, name: str) -> Any:
+        return json.loads(self.read_bytes(name))
+
+    def read_table(self, name: str, columns: list[str] | None = None, filters: Any = None) -> pa.Table:
+        """Read a Parquet payload; refuses a table whose spf2 schema version is unknown."""
+        path = self.file_path(name)
+        check_schema(pq.read_schema(path, filesystem=self.fs), source=path)
+        return pq.read_table(path, columns=columns, filters=filters, filesystem=self.fs)
+
+    def verify(self) -> None:
+        """Recompute every file's sha256 and size; raise ArtifactError on any mismatch."""
+        for entry in self.manifest.files:
+            digest, size = _sha256_of(self.fs, f"{self.path}/{entry.name}")
+            if digest != entry.sha256 or size != entry.bytes:
+                raise ArtifactError(f"artifact {self.version}: file {entry.name} does not match its manifest")
+
+    def __repr__(self) -> str:
+        return f"Artifact({self.stage}/{self.version})"
+
+
+class ArtifactWriter:
+    """Collects the payload of one artifact under construction (handed to a stage's build function)."""
+
+    def __init__(self, fs: fsspec.AbstractFileSystem, work_path: str, version: str) -> None:
+        self.fs = fs
+        self.work_path = work_path
+        self.version = version
+        self._rows: dict[str, int | None] = {}
+        self._meta: dict[str, Any] = {}
+
+    def _claim(self, name: str, rows: int | None) -> str:
+        if "/" in name or name.startswith((".", "_")):
+            raise ArtifactError(f"invalid artifact file name {name!r}")
+        if name in self._rows:
+            raise ArtifactError(f"file {name!r} written twice in artifact {self.version}")
+        self._rows[name] = rows
+        return f"{self.work_path}/{name}"
+
+    def write_table(self, name: str, table: pa.Table, row_group_size: int | None = None) -> None:
+        """Write a Parquet file after validating ``table`` against its own spf2 schema metadata."""
+        validate_table(table)
+        path = self._claim(name, table.num_rows)
+        with self.fs.open(path, "wb") as f:
+            pq.write_table(table, f, row_group_size=row_group_size, compression="zstd")
+
+    def write_bytes(self, name: str, data: bytes) -> None:
+        path = self._claim(name, None)
+        with self.fs.open(path, "wb") as f:
+            f.write(data)
+
+    def write_json(self, name: str, obj: Any) -> None:
+        self.write_bytes(name, json.dumps(obj, indent=2, sort_keys=True, default=str).encode())
+
+    def open(self, name: str, mode: str = "wb") -> BinaryIO:
+        """A writable binary file in the artifact (e.g. for ``torch.save``)."""
+        if mode != "wb":
+            raise ArtifactError("artifact files can only be opened with mode 'wb' while building")
+        return self.fs.open(self._claim(name, None), mode)
+
+    def set_rows(self, name: str, rows: int) -> None:
+        """Record the row count of a file written through :meth:`open`."""
+        self._rows[name] = rows
+
+    def set_meta(self, key: str, value: Any) -> None:
+        self._meta[key] = value
+
+    def file_entries(self) -> list[FileEntry]:
+        entries = []
+        for name, rows in sorted(self._rows.items()):
+            digest, size = _sha256_of(self.fs, f"{self.work_path}/{name}")
+            entries.append(FileEntry(name=name, bytes=size, sha256=digest, rows=rows))
+        return entries
+
+    @property
+    def meta(self) -> dict[str, Any]:
+        return dict(self._meta)
+
+
+class ArtifactStore:
+    """A root URI holding ``<stage>/<version>/`` artifacts, aliases and scratch space."""
+
+    def __init__(self, root: str = "data/") -> None:
+        self.uri = root
+        self.fs, path = fsspec.core.url_to_fs(root)
+        self.root = path.rstrip("/") or "/"
+        self.is_local = isinstance(self.fs, LocalFileSystem)
+        if self.is_local:
+            self.root = os.path.abspath(self.root)
+        self.fs.makedirs(self.root, exist_ok=True)
+
+    def __reduce__(self) -> tuple[type, tuple[str]]:
+        return (ArtifactStore, (self.uri,))
+
+    def _dir(self, stage: str, version: str) -> str:
+        return f"{self.root}/{stage}/{version}"
+
+    def _load(self, stage: str, version: str) -> Artifact | None:
+        path = self._dir(stage, version)
+        manifest_path = f"{path}/{MANIFEST}"
+        if not self.fs.exists(manifest_path):
+            return None
+        with self.fs.open(manifest_path, "rb") as f:
+            manifest = Manifest.model_validate_json(f.read())
+        return Artifact(self.fs, path, manifest)
+
+    def exists(self, stage: str, version: str) -> bool:
+        return self.fs.exists(f"{self._dir(stage, version)}/{MANIFEST}")
+
+    def run_stage(
+        self,
+        stage: str,
+        code_version: str,
+        params: BaseModel,
+        inputs: list[str],
+        build: Callable[[ArtifactWriter], None],
+        extra_key: str | None = None,
+    ) -> Artifact:
+        """Return the artifact of this stage run, building it only on a cache miss.
+
+        ``build`` receives an :class:`ArtifactWriter`; when it returns, file hashes and the manifest
+        are written and the artifact is published atomically. If ``build`` raises, nothing is
+        published and the temporary folder is removed.
+        """
+        for version in inputs:
+            self.get(version)
+        version = compute_version(stage, code_version, params, inputs, extra_key)
+        existing = self._load(stage, version)
+        if existing is not None:
+            log.info("cache hit: %s/%s", stage, version)
+            return existing
+        self._sweep(stage, version)
+        work = self._work_path(stage, version)
+        self.fs.makedirs(work, exist_ok=True)
+        writer = ArtifactWriter(self.fs, work, version)
+        try:
+            build(writer)
+            manifest = build_manifest(
+                stage=stage,
+                version=version,
+                code_version=code_version,
+                params=canonical_params(params),
+                inputs=sorted(inputs),
+                extra_key=extra_key,
+                files=writer.file_entries(),
+                meta=writer.meta,
+            )
+            self._publish(stage, version, work, manifest)
+        except BaseException:
+            self._remove(work)
+            raise
+        artifact = self._load(stage, version)
+        assert artifact is not None
+        return artifact
+
+    def _work_path(self, stage: str, version: str) -> str:
+        if self.is_local:
+            return f"{self.root}/{stage}/{_TMP_PREFIX}{version}-{uuid.uuid4().hex[:8]}"
+        return self._dir(stage, version)
+
+    def _publish(self, stage: str, version: str, work: str, manifest: Manifest) -> None:
+        final = self._dir(stage, version)
+        blob = manifest.model_dump_json(indent=2).encode()
+        with self.fs.open(f"{work}/{MANIFEST}", "wb") as f:
+            f.write(blob)
+        if not self.is_local:
+            return
+        try:
+            os.rename(work, final)
+        except OSError as exc:
+            if self.exists(stage, version):
+                self._remove(work)
+                return
+            raise ArtifactError(f"cannot publish {stage}/{version}: {exc}") from exc
+
+    def _remove(self, path: str) -> None:
+        if self.fs.exists(path):
+            self.fs.rm(path, recursive=True)
+
+    def _sweep(self, stage: str, version: str) -> None:
+        """Remove leftovers of crashed builds of ``stage/version``."""
+        stage_dir = f"{self.root}/{stage}"
+        if not self.fs.exists(stage_dir):
+            return
+        for path in self.fs.ls(stage_dir, detail=False):
+            name = path.rstrip("/").rsplit("/", 1)[-1]
+            if name.startswith(f"{_TMP_PREFIX}{version}-"):
+                log.warning("sweeping temporary folder of a crashed build: %s", path)
+                self._remove(path)
+        final = self._dir(stage, version)
+        if self.fs.exists(final) and not self.exists(stage, version):
+            log.warning("sweeping unpublished artifact folder: %s", final)
+            self._remove(final)
+
+    def _stages(self) -> list[str]:
+        if not self.fs.exists(self.root):
+            return []
+        names = [p.rstrip("/").rsplit("/", 1)[-1] for p in self.fs.ls(self.root, detail=False)]
+        return sorted(n for n in names if not n.startswith(("_", ".")) and self.fs.isdir(f"{self.root}/{n}"))
+
+    def ls(self, stage: str | None = None) -> list[Artifact]:
+        """All published artifacts (of one stage, if given), oldest first."""
+        found = []
+        for name in [stage] if stage else self._stages():
+            stage_dir = f"{self.root}/{name}"
+            if not self.fs.exists(stage_dir):
+                continue
+            for path in self.fs.ls(stage_dir, detail=False):
+                version = path.rstrip("/").rsplit("/", 1)[-1]
+                if version.startswith("."):
+                    continue
+                artifact = self._load(name, version)
+                if artifact is not None:
+                    found.append(artifact)
+        return sorted(found, key=lambda a: a.manifest.created)
+
+    def get(self, ref: str) -> Artifact:
+        """Resolve a version, a unique version prefix, ``stage/version`` or an alias."""
+        alias = self._read_alias(ref)
+        if alias is not None:
+            ref = alias
+        if "/" in ref:
+            stage, version = ref.split("/", 1)
+            artifact = self._load(stage, version)
+            if artifact is None:
+                raise ArtifactError(f"no artifact {ref} in store {self.uri}")
+            return artifact
+        matches = [
+            (stage, path.rstrip("/").rsplit("/", 1)[-1])
+            for stage in self._stages()
+            for path in self.fs.glob(f"{self.root}/{stage}/{ref}*")
+        ]
+        published = [a for a in (self._load(s, v) for s, v in matches) if a is not None]
+        if not published:
+            raise ArtifactError(f"no artifact or alias {ref!r} in store {self.uri}")
+        if len(published) > 1:
+            names = ", ".join(f"{a.stage}/{a.version}" for a in published)
+            raise ArtifactError(f"version prefix {ref!r} is ambiguous: {names}")
+        return published[0]
+
+    def lineage(self, ref: str) -> list[tuple[int, Artifact]]:
+        """Walk the inputs of ``ref`` depth-first: (depth, artifact) pairs, ``ref`` itself first."""
+        seen: set[str] = set()
+        walk: list[tuple[int, Artifact]] = []
+
+        def visit(version: str, depth: int) -> None:
+            artifact = self.get(version)
+            walk.append((depth, artifact))
+            if artifact.version in seen:
+                return
+            seen.add(artifact.version)
+            for parent in artifact.inputs:
+                visit(parent, depth + 1)
+
+        visit(ref, 0)
+        return walk
+
+    def _alias_path(self, alias: str) -> str:
+        if not alias or "/" in alias or alias.startswith("."):
+            raise ArtifactError(f"invalid alias name {alias!r}")
+        return f"{self.root}/{ALIASES}/{alias}.json"
+
+    def _read_alias(self, alias: str) -> str | None:
+        if "/" in alias or not alias:
+            return None
+        path = self._alias_path(alias)
+        if not self.fs.exists(path):
+            return None
+        with self.fs.open(path, "rb") as f:
+            record = json.loads(f.read())
+        return f"{record['stage']}/{record['version']}"
+
+    def set_alias(self, alias: str, ref: str) -> Artifact:
+        """Point ``alias`` (e.g. ``production``) at an existing artifact; returns that artifact."""
+        artifact = self.get(ref)
+        path = self._alias_path(alias)
+        blob = json.dumps({"stage": artifact.stage, "version": artifact.version}).encode()
+        self.fs.makedirs(f"{self.root}/{ALIASES}", exist_ok=True)
+        if self.is_local:
+            tmp = f"{path}.{uuid.uuid4().hex[:8]}.tmp"
+            with open(tmp, "wb") as f:
+                f.write(blob)
+            os.replace(tmp, path)
+        else:
+            with self.fs.open(path, "wb") as f:
+                f.write(blob)
+        return artifact
+
+    def aliases(self) -> dict[str, str]:
+        """All aliases as {alias: 'stage/version'}."""
+        folder = f"{self.root}/{ALIASES}"
+        if not self.fs.exists(folder):
+            return {}
+        names = [p.rsplit("/", 1)[-1][: -len(".json")] for p in self.fs.glob(f"{folder}/*.json")]
+        return {name: target for name in sorted(names) if (target := self._read_alias(name))}
+
+    def scratch_dir(self, stage: str, key: str) -> str:
+        """A local, mutable work folder (checkpoints for resume); never an artifact."""
+        base = f"{self.root}/{SCRATCH}" if self.is_local else os.path.join(
+            os.environ.get("TMPDIR", "/tmp"), "spf2-scratch", hashlib.sha256(self.uri.encode()).hexdigest()[:8]
+        )
+        path = os.path.join(base, stage, key)
+        os.makedirs(path, exist_ok=True)
+        return path
+

@@ -1,0 +1,111 @@
+"""Point-set distances: the one Chamfer distance of the project (training loss and evaluation metric).
+
+Nearest neighbours are found with a scipy `cKDTree` (no gradient needed: the arg-min of a squared
+distance is piecewise constant), then the squared distances of the matched pairs are recomputed in
+torch, so the result is differentiable with respect to both point sets and its gradient equals the
+gradient of the exact Chamfer distance almost everywhere.
+
+Definitions, for a predicted set P and a true set T (points in metres, distances in m^2):
+
+- ``reduction="mean"``: ``mean_{x in P} min_{y in T} |x - y|^2 + mean_{y in T} min_{x in P} |x - y|^2``
+- ``reduction="sum"``:  the paper's Eq. (1) form, ``sum_{x in P} min_{y in T} |x - y|^2 +
+  sum_{y in T} min_{x in P} |x - y|^2``. The paper prints ``min_{x in S*}`` in the second term; that is
+  a typo (it would be zero): the second term minimises over the predicted set, as here.
+"""
+
+from collections.abc import Sequence
+from typing import Literal
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+from stages.core.errors import InputError
+
+Reduction = Literal["mean", "sum"]
+
+
+def nearest_indices(query: np.ndarray, reference: np.ndarray, workers: int = 1) -> np.ndarray:
+    """Index of the nearest reference point of every query point.
+
+    query: (Q, 3), reference: (R, 3) with R >= 1, any float dtype (metres).
+    Returns (Q,) int64 indices into `reference`.
+    """
+    tree = cKDTree(np.asarray(reference, dtype=np.float64))
+    _, index = tree.query(np.asarray(query, dtype=np.float64), k=1, workers=workers)
+    return np.asarray(index, dtype=np.int64)
+
+
+def _check_cloud(cloud: torch.Tensor, name: str) -> None:
+    """Raise InputError unless `cloud` is a non-empty (K, 3) tensor."""
+    if cloud.ndim != 2 or cloud.shape[1] != 3:
+        raise InputError(f"chamfer: `{name}` must have shape (K, 3), got {tuple(cloud.shape)}")
+    if cloud.shape[0] == 0:
+        raise InputError(f"chamfer: `{name}` is an empty point set; the Chamfer distance is undefined")
+
+
+def _reduce(values: torch.Tensor, reduction: Reduction) -> torch.Tensor:
+    """Mean or sum of a 1-D tensor of squared distances."""
+    if reduction == "mean":
+        return values.mean()
+    if reduction == "sum":
+        return values.sum()
+    raise InputError(f"chamfer: unknown reduction {reduction!r}; use 'mean' or 'sum'")
+
+
+def chamfer_terms(
+    pred: torch.Tensor, true: torch.Tensor, reduction: Reduction = "mean", workers: int = 1
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The two directed Chamfer terms (pred -> true, true -> pred), each a scalar tensor in m^2.
+
+    pred: (P, 3), true: (T, 3) on the same device; gradients flow to both.
+    """
+    _check_cloud(pred, "pred")
+    _check_cloud(true, "true")
+    pred_np = pred.detach().to("cpu", torch.float64).numpy()
+    true_np = true.detach().to("cpu", torch.float64).numpy()
+    to_true = torch.from_numpy(nearest_indices(pred_np, true_np, workers)).to(pred.device)
+    to_pred = torch.from_numpy(nearest_indices(true_np, pred_np, workers)).to(pred.device)
+    forward = (pred - true[to_true]).square().sum(dim=1)  # (P,)
+    backward = (true - pred[to_pred]).square().sum(dim=1)  # (T,)
+    return _reduce(forward, reduction), _reduce(backward, reduction)
+
+
+def chamfer(
+    pred: torch.Tensor, true: torch.Tensor, reduction: Reduction = "mean", workers: int = 1
+) -> torch.Tensor:
+    """Chamfer distance between a predicted (P, 3) and a true (T, 3) point set, scalar tensor in m^2.
+
+    See the module docstring for the `mean` and `sum` forms. Differentiable w.r.t. both sets.
+    """
+    forward, backward = chamfer_terms(pred, true, reduction, workers)
+    return forward + backward
+
+
+def chamfer_batch(
+    preds: Sequence[torch.Tensor],
+    trues: Sequence[torch.Tensor],
+    reduction: Reduction = "mean",
+    workers: int = 1,
+) -> torch.Tensor:
+    """Chamfer distance of each pair of a batch of variable-size clouds.
+
+    preds[i]: (P_i, 3), trues[i]: (T_i, 3). Returns (B,) tensor in m^2, differentiable.
+    """
+    if len(preds) != len(trues):
+        raise InputError(f"chamfer_batch: {len(preds)} predicted clouds but {len(trues)} true clouds")
+    if len(preds) == 0:
+        raise InputError("chamfer_batch: empty batch")
+    return torch.stack([chamfer(p, t, reduction, workers) for p, t in zip(preds, trues, strict=True)])
+
+
+def chamfer_np(pred: np.ndarray, true: np.ndarray, reduction: Reduction = "mean", workers: int = 1) -> float:
+    """Chamfer distance of two numpy clouds (P, 3) and (T, 3), as a float in m^2 (for metrics)."""
+    with torch.no_grad():
+        value = chamfer(
+            torch.from_numpy(np.asarray(pred, dtype=np.float64)),
+            torch.from_numpy(np.asarray(true, dtype=np.float64)),
+            reduction,
+            workers,
+        )
+    return float(value)

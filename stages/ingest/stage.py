@@ -1,0 +1,192 @@
+"""The ingest stage: raw drives in, one ``frames``/``points``/``boxes`` artifact per sequence out,
+plus one ``dataset`` artifact that lists them.
+
+Each sequence is ingested by its own Dask task into its own artifact, keyed by the sha256 of its raw
+bytes, so a dataset that grows by one drive ingests only that drive and a rerun is a cache hit. A
+sequence whose files are bad (InputError) is quarantined: the dataset artifact records it with the
+reason, nothing of it is published, and the other sequences' work is kept.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import pyarrow as pa
+from dask.distributed import as_completed
+from pydantic import Field
+from tqdm import tqdm
+
+from schemas.tables import boxes_table, frames_table, points_table
+from stages.core.compute import dask_client
+from stages.core.config import StageParams
+from stages.core.errors import InputError
+from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
+from stages.geometry.rangemap import RangeMapSpec, get_preset, project, ring_indices
+from stages.ingest.discover import discover
+from stages.ingest.records import SequenceReader
+
+log = logging.getLogger(__name__)
+
+CODE_VERSION = "1"
+Source = Literal["kitti-raw", "kitti-odometry", "nuscenes", "folder"]
+
+
+class IngestParams(StageParams):
+    """Parameters of one ingest run over a source folder."""
+
+    source: Source
+    """Raw format of the folder."""
+    path: str
+    """Root folder of the raw data (KITTI raw date folders, odometry root, nuScenes root, scan folder)."""
+    preset: str = "paper-120x1024"
+    """Range-map preset (stages.geometry.rangemap.PRESETS)."""
+    strict: bool = False
+    """Fail the stage on the first bad sequence instead of quarantining it."""
+    dask_address: str | None = Field(default=None, exclude=True)
+    """Scheduler address; None starts a LocalCluster. Not part of the version."""
+    processes: bool = Field(default=True, exclude=True)
+    """LocalCluster with worker processes (False: threads in this process, for in-memory stores)."""
+
+
+class SequenceParams(StageParams):
+    """What one sequence artifact depends on besides its raw bytes (hashed as the extra key)."""
+
+    source: Source
+    sequence: str
+    range_spec: RangeMapSpec
+
+
+class DatasetParams(StageParams):
+    """What the dataset artifact depends on besides its sequence artifacts."""
+
+    source: Source
+    preset: str
+    quarantined: list[tuple[str, str]]
+    """(sequence, reason) for every sequence left out because its input is bad."""
+
+
+@dataclass(frozen=True)
+class SequenceOutcome:
+    """Result of one sequence task: the artifact version, or the reason it was quarantined."""
+
+    sequence: str
+    version: str | None
+    reason: str | None
+
+
+def fingerprint(reader: SequenceReader) -> str:
+    """sha256 over the names and bytes of every raw file that determines the sequence's tables."""
+    digest = hashlib.sha256()
+    for path in sorted(reader.source_files()):
+        digest.update(path.rsplit("/", 1)[-1].encode())
+        with open(path, "rb") as f:
+            while chunk := f.read(8 << 20):
+                digest.update(chunk)
+    return digest.hexdigest()
+
+
+def scan_to_range_map(xyz: np.ndarray, spec: RangeMapSpec) -> tuple[np.ndarray, np.ndarray]:
+    """(K,3) points in scan order -> range map (H,W) metres and mask (H,W), ring-indexed if the spec says so."""
+    rings = ring_indices(xyz) if spec.mode == "ring" else None
+    return project(xyz, spec, rings)
+
+
+def build_sequence_tables(reader: SequenceReader, spec: RangeMapSpec) -> dict[str, pa.Table]:
+    """Read every scan of a sequence and build its frames, points and boxes tables."""
+    spec_json = spec.model_dump_json()
+    count = reader.num_frames
+    ranges = np.zeros((count, spec.height, spec.width), np.float32)
+    masks = np.zeros((count, spec.height, spec.width), bool)
+    num_points = np.zeros(count, np.int32)
+    point_chunks, frame_chunks = [], []
+    for i in range(count):
+        scan = reader.read_points(i)
+        ranges[i], masks[i] = scan_to_range_map(scan[:, :3], spec)
+        num_points[i] = len(scan)
+        point_chunks.append(scan)
+        frame_chunks.append(np.full(len(scan), i, np.int32))
+    frame_ids = np.arange(count, dtype=np.int32)
+    boxes = reader.read_boxes()
+    return {
+        "frames.parquet": frames_table(
+            spec_json, reader.name, frame_ids, reader.timestamps, reader.poses, ranges, masks, num_points
+        ),
+        "points.parquet": points_table(reader.name, np.concatenate(frame_chunks), np.concatenate(point_chunks)),
+        "boxes.parquet": boxes_table(reader.name, boxes.frame, boxes.track_id, boxes.category, boxes.boxes),
+    }
+
+
+def ingest_sequence(store: ArtifactStore, reader: SequenceReader, source: Source, spec: RangeMapSpec) -> Artifact:
+    """Ingest one sequence into its own artifact (a cache hit when its raw bytes are unchanged)."""
+    params = SequenceParams(source=source, sequence=reader.name, range_spec=spec)
+
+    def build(writer: ArtifactWriter) -> None:
+        tables = build_sequence_tables(reader, spec)
+        for name, table in tables.items():
+            writer.write_table(name, table, row_group_size=1 << 20)
+        frames = tables["frames.parquet"]
+        writer.set_meta("sequence", reader.name)
+        writer.set_meta("num_frames", frames.num_rows)
+        writer.set_meta("num_points", int(tables["points.parquet"].num_rows))
+        writer.set_meta("num_boxes", int(tables["boxes.parquet"].num_rows))
+
+    return store.run_stage("ingest", CODE_VERSION, params, [], build, extra_key=fingerprint(reader))
+
+
+def _sequence_task(store: ArtifactStore, reader: SequenceReader, source: Source, spec: RangeMapSpec, strict: bool):
+    """Dask task body: ingest one sequence, turning bad input into a quarantine record unless strict."""
+    try:
+        return SequenceOutcome(reader.name, ingest_sequence(store, reader, source, spec).version, None)
+    except InputError as exc:
+        if strict:
+            raise
+        return SequenceOutcome(reader.name, None, str(exc))
+
+
+def run_ingest(store: ArtifactStore, params: IngestParams) -> Artifact:
+    """Ingest every sequence under ``params.path`` on Dask and publish the dataset artifact."""
+    spec = get_preset(params.preset)
+    readers = discover(params.source, params.path)
+    if not readers:
+        raise InputError(f"{params.path}: no {params.source} sequences found")
+    outcomes: list[SequenceOutcome] = []
+    with dask_client(params.dask_address, min(len(readers), 2), params.processes) as client:
+        futures = [
+            client.submit(_sequence_task, store, reader, params.source, spec, params.strict, pure=False)
+            for reader in readers
+        ]
+        for future in tqdm(as_completed(futures), total=len(futures), desc="ingest", unit="seq"):
+            outcomes.append(future.result())
+    outcomes.sort(key=lambda o: o.sequence)
+    for outcome in outcomes:
+        if outcome.reason:
+            log.warning("quarantined sequence %s: %s", outcome.sequence, outcome.reason)
+    return publish_dataset(store, params, spec, outcomes)
+
+
+def publish_dataset(
+    store: ArtifactStore, params: IngestParams, spec: RangeMapSpec, outcomes: list[SequenceOutcome]
+) -> Artifact:
+    """Publish the dataset artifact listing the ingested sequences and the quarantined ones."""
+    good = [o for o in outcomes if o.version]
+    if not good:
+        reasons = "; ".join(f"{o.sequence}: {o.reason}" for o in outcomes)
+        raise InputError(f"{params.path}: every sequence is bad, nothing to publish ({reasons})")
+    quarantined = [(o.sequence, o.reason or "") for o in outcomes if not o.version]
+    dataset_params = DatasetParams(source=params.source, preset=params.preset, quarantined=quarantined)
+
+    def build(writer: ArtifactWriter) -> None:
+        writer.set_meta("sequences", [o.version for o in good])
+        writer.set_meta("sequence_names", [o.sequence for o in good])
+        writer.set_meta("range_spec", spec.model_dump(mode="json"))
+        writer.set_meta("quarantined", [{"sequence": s, "reason": r} for s, r in quarantined])
+        writer.write_json(
+            "dataset.json",
+            {"sequences": {o.sequence: o.version for o in good}, "quarantined": dict(quarantined)},
+        )
+
+    return store.run_stage("dataset", CODE_VERSION, dataset_params, [o.version for o in good], build)
