@@ -45,6 +45,9 @@ def forecasts_schema(spec_json: str) -> pa.Schema:
     return make_schema(FORECASTS, FORECASTS_VERSION, fields, {RANGE_SPEC_KEY: spec_json.encode()})
 
 
+forecasts_schema('{"height": 1, "width": 1}')  # registers the forecasts schema version as readable at import
+
+
 def shard_name(index: int) -> str:
     """File name of shard ``index`` inside a forecast artifact."""
     return f"{SHARD_PREFIX}{index:05d}.parquet"

@@ -40,6 +40,9 @@ def frames_schema(spec_json: str) -> pa.Schema:
     return make_schema("frames", FRAMES_VERSION, fields, {RANGE_SPEC_KEY: spec_json.encode()})
 
 
+frames_schema('{"height": 1, "width": 1}')  # registers the frames schema version as readable at import
+
+
 POINTS = make_schema(
     "points",
     POINTS_VERSION,

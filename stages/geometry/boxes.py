@@ -173,3 +173,20 @@ def transform_boxes(boxes: np.ndarray, transform: np.ndarray) -> np.ndarray:
     heading = np.stack([np.cos(boxes[:, 6]), np.sin(boxes[:, 6]), np.zeros(len(boxes))], axis=1) @ rot.T
     out[:, 6] = np.arctan2(heading[:, 1], heading[:, 0])
     return out
+
+
+def boxes_to_frame(boxes: np.ndarray, poses: np.ndarray, target_pose: np.ndarray) -> np.ndarray:
+    """Move boxes (N, 7), each in the sensor frame of its own pose (N, 4, 4), into the frame of target_pose.
+
+    Boxes sharing a pose are transformed together; result (N, 7).
+    """
+    boxes = check_boxes(boxes)
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
+    out = boxes.copy()
+    if boxes.shape[0] == 0:
+        return out
+    unique, inverse = np.unique(poses.reshape(len(poses), 16), axis=0, return_inverse=True)
+    for k, pose in enumerate(unique.reshape(-1, 4, 4)):
+        sel = inverse.reshape(-1) == k
+        out[sel] = transform_boxes(boxes[sel], relative_pose(pose, target_pose))
+    return out

@@ -14,6 +14,7 @@ Definitions, for a predicted set P and a true set T (points in metres, distances
 """
 
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import Literal
 
 import numpy as np
@@ -44,13 +45,35 @@ def _check_cloud(cloud: torch.Tensor, name: str) -> None:
         raise InputError(f"chamfer: `{name}` is an empty point set; the Chamfer distance is undefined")
 
 
+def _check_reduction(reduction: str) -> None:
+    """Raise InputError unless `reduction` is 'mean' or 'sum'."""
+    if reduction not in ("mean", "sum"):
+        raise InputError(f"chamfer: unknown reduction {reduction!r}; use 'mean' or 'sum'")
+
+
 def _reduce(values: torch.Tensor, reduction: Reduction) -> torch.Tensor:
     """Mean or sum of a 1-D tensor of squared distances."""
-    if reduction == "mean":
-        return values.mean()
-    if reduction == "sum":
-        return values.sum()
-    raise InputError(f"chamfer: unknown reduction {reduction!r}; use 'mean' or 'sum'")
+    return values.mean() if reduction == "mean" else values.sum()
+
+
+def _pair_indices(pred: torch.Tensor, true: torch.Tensor, workers: int) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest true point of each predicted point (P,) and nearest predicted point of each true point (T,)."""
+    _check_cloud(pred, "pred")
+    _check_cloud(true, "true")
+    pred_np = pred.detach().to("cpu", torch.float64).numpy()
+    true_np = true.detach().to("cpu", torch.float64).numpy()
+    return nearest_indices(pred_np, true_np, workers), nearest_indices(true_np, pred_np, workers)
+
+
+def _terms_from_indices(
+    pred: torch.Tensor, true: torch.Tensor, indices: tuple[np.ndarray, np.ndarray], reduction: Reduction
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Differentiable directed terms from the matched index pairs of `_pair_indices`."""
+    to_true = torch.from_numpy(indices[0]).to(pred.device)
+    to_pred = torch.from_numpy(indices[1]).to(pred.device)
+    forward = (pred - true[to_true]).square().sum(dim=1)  # (P,)
+    backward = (true - pred[to_pred]).square().sum(dim=1)  # (T,)
+    return _reduce(forward, reduction), _reduce(backward, reduction)
 
 
 def chamfer_terms(
@@ -60,15 +83,8 @@ def chamfer_terms(
 
     pred: (P, 3), true: (T, 3) on the same device; gradients flow to both.
     """
-    _check_cloud(pred, "pred")
-    _check_cloud(true, "true")
-    pred_np = pred.detach().to("cpu", torch.float64).numpy()
-    true_np = true.detach().to("cpu", torch.float64).numpy()
-    to_true = torch.from_numpy(nearest_indices(pred_np, true_np, workers)).to(pred.device)
-    to_pred = torch.from_numpy(nearest_indices(true_np, pred_np, workers)).to(pred.device)
-    forward = (pred - true[to_true]).square().sum(dim=1)  # (P,)
-    backward = (true - pred[to_pred]).square().sum(dim=1)  # (T,)
-    return _reduce(forward, reduction), _reduce(backward, reduction)
+    _check_reduction(reduction)
+    return _terms_from_indices(pred, true, _pair_indices(pred, true, workers), reduction)
 
 
 def chamfer(
@@ -90,13 +106,18 @@ def chamfer_batch(
 ) -> torch.Tensor:
     """Chamfer distance of each pair of a batch of variable-size clouds.
 
-    preds[i]: (P_i, 3), trues[i]: (T_i, 3). Returns (B,) tensor in m^2, differentiable.
+    preds[i]: (P_i, 3), trues[i]: (T_i, 3). Returns (B,) tensor in m^2, differentiable. The KD-tree
+    searches of the pairs run on `workers` threads (scipy releases the GIL).
     """
     if len(preds) != len(trues):
         raise InputError(f"chamfer_batch: {len(preds)} predicted clouds but {len(trues)} true clouds")
     if len(preds) == 0:
         raise InputError("chamfer_batch: empty batch")
-    return torch.stack([chamfer(p, t, reduction, workers) for p, t in zip(preds, trues, strict=True)])
+    _check_reduction(reduction)
+    with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
+        indices = list(pool.map(lambda pair: _pair_indices(pair[0], pair[1], 1), zip(preds, trues, strict=True)))
+    terms = [_terms_from_indices(p, t, index, reduction) for p, t, index in zip(preds, trues, indices, strict=True)]
+    return torch.stack([forward + backward for forward, backward in terms])
 
 
 def chamfer_np(pred: np.ndarray, true: np.ndarray, reduction: Reduction = "mean", workers: int = 1) -> float:

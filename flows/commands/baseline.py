@@ -1,0 +1,38 @@
+"""``spf2 baseline NAME --dataset VERSION``: forecast every window of a dataset with an SPF baseline."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+
+from stages.baselines.methods import FORECASTERS
+from stages.baselines.stage import BaselineParams, run_baseline
+from stages.core.store import ArtifactStore
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``baseline`` command to ``app``."""
+
+    @app.command("baseline")
+    def baseline(
+        name: Annotated[str, typer.Argument(help=f"Baseline: {', '.join(FORECASTERS)}.")],
+        dataset: Annotated[str, typer.Option(help="Dataset artifact version (or alias).")],
+        past: Annotated[int, typer.Option(help="M, past frames observed.")] = 10,
+        future: Annotated[int, typer.Option(help="N, future frames forecast.")] = 10,
+        stride: Annotated[int, typer.Option(help="Frames between window origins.")] = 1,
+        shard_windows: Annotated[int, typer.Option(help="Windows per Dask task / output shard.")] = 16,
+        store: Annotated[str, typer.Option(help="Artifact store root (any fsspec URI).")] = "data/",
+        dask_address: Annotated[str | None, typer.Option(help="Dask scheduler; default a LocalCluster.")] = None,
+        workers: Annotated[int, typer.Option(help="LocalCluster workers.")] = 2,
+    ) -> None:
+        """Forecast with baseline NAME; the last line printed is the forecast artifact version."""
+        if name not in FORECASTERS:
+            raise typer.BadParameter(f"unknown baseline {name!r}; known: {', '.join(FORECASTERS)}")
+        params = BaselineParams(
+            method=name, past=past, future=future, stride=stride, shard_windows=shard_windows,
+            dask_address=dask_address, workers=workers,
+        )
+        artifact = run_baseline(ArtifactStore(store), params, dataset)
+        typer.echo(f"{artifact.meta['method']}: {artifact.meta['rows']} forecast frames")
+        typer.echo(artifact.version)

@@ -1,0 +1,40 @@
+"""``spf2 evaluate scans --forecasts V1[,V2...] --out DIR``: Chamfer/EMD report in the Table-1 layout."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+
+from stages.core.store import ArtifactStore
+from stages.evaluate.scans import ScanEvalParams, run_evaluate_scans
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``scans`` command to the ``evaluate`` sub-app ``app``."""
+
+    @app.command("scans")
+    def scans(
+        forecasts: Annotated[str, typer.Option(help="Comma-separated forecast artifact versions.")],
+        out: Annotated[str | None, typer.Option(help="Also write the report files to this folder.")] = None,
+        truth: Annotated[str, typer.Option(help="points (raw scans) or rangemap (range-map reconstruction).")] = "points",
+        emd_points: Annotated[int, typer.Option(help="Points per cloud subsample for the exact EMD.")] = 2048,
+        origin_stride: Annotated[int, typer.Option(help="Score windows whose origin frame is a multiple of this.")] = 1,
+        seed: Annotated[int, typer.Option(help="Seed of the EMD subsamples.")] = 0,
+        store: Annotated[str, typer.Option(help="Artifact store root (any fsspec URI).")] = "data/",
+        dask_address: Annotated[str | None, typer.Option(help="Dask scheduler; default a LocalCluster.")] = None,
+        workers: Annotated[int, typer.Option(help="LocalCluster workers.")] = 2,
+    ) -> None:
+        """Score forecasts against their datasets; the last line printed is the report artifact version."""
+        if truth not in ("points", "rangemap"):
+            raise typer.BadParameter(f"--truth must be points or rangemap, got {truth!r}")
+        versions = [v.strip() for v in forecasts.split(",") if v.strip()]
+        params = ScanEvalParams(
+            truth=truth, emd_points=emd_points, origin_stride=origin_stride, seed=seed,
+            dask_address=dask_address, workers=workers, out_dir=out,
+        )
+        artifact = run_evaluate_scans(ArtifactStore(store), params, versions)
+        typer.echo(artifact.read_bytes("table1.md").decode())
+        if out:
+            typer.echo(f"report written to {out}")
+        typer.echo(artifact.version)

@@ -1,0 +1,118 @@
+"""The SPF baselines of the paper's Table 1, each a function from M past scans to N future scans.
+
+Every forecaster takes the past raw scans (M clouds, each (K_i,3) metres in its own sensor frame),
+the past sensor->world poses (M,4,4) and the number of future steps N, and returns N clouds, each in
+the sensor frame of its future frame (predicted where the method estimates the ego motion):
+
+- Identity: the last past scan, repeated.
+- GT-Ego: the average ground-truth motion between adjacent past frames warps the last scan.
+- Align-ICP: the same with each adjacent motion estimated by point-to-point ICP.
+- Est-Ego: scan-to-map point-to-plane ICP odometry over all past scans (constant-velocity initial
+  guesses); the per-frame motion is the constant velocity that reproduces the estimated
+  first-to-last motion; it warps the last scan.
+- SceneFlow: per-cluster (or per-point) flow between the last two scans after ICP (or ground-truth)
+  ego compensation, extrapolated point by point (:mod:`stages.baselines.flow`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict
+
+from stages.baselines.flow import FlowConfig, extrapolate_flow
+from stages.baselines.icp import IcpConfig, pairwise_motions, scan_odometry
+from stages.baselines.motion import (
+    average_motion,
+    motion_powers,
+    relative_motions,
+    rigid_log_mean,
+    transform_points,
+)
+from stages.core.errors import InputError
+
+Method = Literal["identity", "gt-ego", "align-icp", "est-ego", "sceneflow"]
+
+LABELS: dict[str, str] = {
+    "identity": "Identity",
+    "gt-ego": "GT-Ego",
+    "align-icp": "Align-ICP",
+    "est-ego": "Est-Ego",
+    "sceneflow": "SceneFlow",
+}
+
+
+class MethodConfig(BaseModel):
+    """Settings of the estimating baselines."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    icp: IcpConfig = IcpConfig()
+    flow: FlowConfig = FlowConfig()
+    sceneflow_ego: Literal["icp", "gt"] = "icp"
+    """SceneFlow's ego compensation: ICP between the last two scans, or the ground-truth poses."""
+
+
+Forecaster = Callable[[list[np.ndarray], np.ndarray, int, MethodConfig], list[np.ndarray]]
+
+
+def warp(last: np.ndarray, motion: np.ndarray, steps: int) -> list[np.ndarray]:
+    """The last scan (K,3) moved by motion^s for s = 1..steps (constant ego velocity)."""
+    return [transform_points(last, power) for power in motion_powers(motion, steps)]
+
+
+def identity(scans: list[np.ndarray], poses: np.ndarray, steps: int, config: MethodConfig) -> list[np.ndarray]:
+    """Identity: the last past scan for every future step."""
+    return [np.asarray(scans[-1], dtype=np.float64)] * steps
+
+
+def gt_ego(scans: list[np.ndarray], poses: np.ndarray, steps: int, config: MethodConfig) -> list[np.ndarray]:
+    """GT-Ego: average ground-truth motion of adjacent past frames applied to the last scan."""
+    return warp(scans[-1], average_motion(relative_motions(poses)), steps)
+
+
+def align_icp(scans: list[np.ndarray], poses: np.ndarray, steps: int, config: MethodConfig) -> list[np.ndarray]:
+    """Align-ICP: average of ICP motions between adjacent past scans applied to the last scan."""
+    return warp(scans[-1], average_motion(pairwise_motions(scans, config.icp)), steps)
+
+
+def est_ego(scans: list[np.ndarray], poses: np.ndarray, steps: int, config: MethodConfig) -> list[np.ndarray]:
+    """Est-Ego: constant velocity of the scan-to-map ICP odometry over all past scans."""
+    odometry = scan_odometry(scans, config.icp)
+    first_to_last = np.linalg.inv(odometry[-1]) @ odometry[0]
+    return warp(scans[-1], rigid_log_mean(first_to_last, len(scans) - 1), steps)
+
+
+def scene_flow(scans: list[np.ndarray], poses: np.ndarray, steps: int, config: MethodConfig) -> list[np.ndarray]:
+    """SceneFlow: ego-compensated flow between the last two past scans, extrapolated per point."""
+    if config.sceneflow_ego == "gt":
+        ego = relative_motions(poses[-2:])[0]
+    else:
+        ego = pairwise_motions(scans[-2:], config.icp)[0]
+    return extrapolate_flow(
+        np.asarray(scans[-1], np.float64), np.asarray(scans[-2], np.float64), ego, steps, config.flow, config.icp
+    )
+
+
+FORECASTERS: dict[str, Forecaster] = {
+    "identity": identity,
+    "gt-ego": gt_ego,
+    "align-icp": align_icp,
+    "est-ego": est_ego,
+    "sceneflow": scene_flow,
+}
+
+
+def forecast_scans(
+    method: str, scans: list[np.ndarray], poses: np.ndarray, steps: int, config: MethodConfig
+) -> list[np.ndarray]:
+    """Run baseline ``method`` on M past scans and poses (M,4,4); returns ``steps`` clouds (K_s,3)."""
+    if method not in FORECASTERS:
+        raise InputError(f"unknown baseline {method!r}; known: {', '.join(FORECASTERS)}")
+    if method != "identity" and len(scans) < 2:
+        raise InputError(f"baseline {method!r} estimates motion and needs at least 2 past frames, got {len(scans)}")
+    if any(len(scan) == 0 for scan in scans):
+        raise InputError(f"baseline {method!r}: a past scan has no points")
+    return FORECASTERS[method](scans, poses, steps, config)

@@ -1,0 +1,126 @@
+"""The baseline stage: one baseline forecaster over every window of a dataset -> a forecasts artifact.
+
+Each Dask task takes a shard of windows of one sequence, reads the raw past scans (``points``
+table) and poses (``frames`` table), forecasts N future clouds with the baseline and re-projects
+them to range maps with the dataset's range-map spec, so that the output is the same ``forecasts``
+table that SPFNet writes and one evaluator scores every method.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pyarrow as pa
+from pydantic import Field
+
+from schemas.forecasts import forecasts_table, shard_name
+from schemas.tables import frames_arrays
+from stages.baselines.methods import LABELS, Method, MethodConfig, forecast_scans
+from stages.core.compute import dask_client
+from stages.core.config import StageParams
+from stages.core.shards import (
+    Shard,
+    load_dataset,
+    plan_shards,
+    read_frames_slice,
+    read_points_by_frame,
+    shard_frame_rows,
+    write_shard_tables,
+)
+from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
+from stages.geometry.rangemap import RangeMapSpec, project
+
+CODE_VERSION = "1"
+
+
+class BaselineParams(StageParams):
+    """Parameters of one baseline run."""
+
+    method: Method
+    """identity, gt-ego, align-icp, est-ego or sceneflow."""
+    past: int = Field(10, ge=1)
+    """M, past frames observed."""
+    future: int = Field(10, ge=1)
+    """N, future frames forecast."""
+    stride: int = Field(1, ge=1)
+    """Frames between the origins of consecutive windows."""
+    max_gap_factor: float = Field(1.5, gt=1.0)
+    """A time step longer than this times the median frame interval breaks a sequence."""
+    shard_windows: int = Field(16, ge=1)
+    """Windows per Dask task and per output shard."""
+    config: MethodConfig = MethodConfig()
+    """ICP and scene-flow settings."""
+    dask_address: str | None = Field(default=None, exclude=True)
+    """Scheduler address; None starts a LocalCluster. Not part of the version."""
+    workers: int = Field(default=2, ge=1, exclude=True)
+    """LocalCluster workers. Not part of the version."""
+    processes: bool = Field(default=True, exclude=True)
+    """LocalCluster worker processes (False: threads in this process, for in-memory stores)."""
+
+
+def forecast_shard(store: ArtifactStore, params: BaselineParams, spec_json: str, shard: Shard) -> pa.Table:
+    """Forecast every window of ``shard``: (windows x N) rows of the forecasts table."""
+    spec = RangeMapSpec.model_validate_json(spec_json)
+    sequence = store.get(shard.sequence_version)
+    first, last = shard_frame_rows(shard)
+    frames = frames_arrays(read_frames_slice(sequence, first, last))
+    past_frames = sorted({int(frames["frame"][r - first]) for w in shard.windows for r in w.past_rows})
+    scans = read_points_by_frame(sequence, past_frames)
+    columns: dict[str, list] = {k: [] for k in ("origin", "step", "frame", "seconds", "range", "mask")}
+    for window in shard.windows:
+        past = [r - first for r in window.past_rows]
+        future = [r - first for r in window.future_rows]
+        clouds = forecast_scans(
+            params.method,
+            [scans[int(frames["frame"][r])] for r in past],
+            frames["pose"][past],
+            len(future),
+            params.config,
+        )
+        origin = past[-1]
+        for step, (row, cloud) in enumerate(zip(future, clouds, strict=True), start=1):
+            range_map, mask = project(np.asarray(cloud, dtype=np.float32), spec)
+            columns["origin"].append(int(frames["frame"][origin]))
+            columns["step"].append(step)
+            columns["frame"].append(int(frames["frame"][row]))
+            columns["seconds"].append(float(frames["timestamp"][row] - frames["timestamp"][origin]))
+            columns["range"].append(range_map)
+            columns["mask"].append(mask)
+    return forecasts_table(
+        spec_json,
+        shard.windows[0].sequence,
+        np.array(columns["origin"]),
+        np.array(columns["step"]),
+        np.array(columns["frame"]),
+        np.array(columns["seconds"]),
+        LABELS[params.method],
+        np.stack(columns["range"]),
+        np.stack(columns["mask"]),
+    )
+
+
+def run_baseline(store: ArtifactStore, params: BaselineParams, dataset_version: str) -> Artifact:
+    """Forecast every window of the dataset with baseline ``params.method``; one forecasts artifact."""
+    dataset = load_dataset(store, dataset_version)
+    spec_json = RangeMapSpec.model_validate_json(dataset.spec_json).model_dump_json()
+
+    def build(writer: ArtifactWriter) -> None:
+        shards = plan_shards(dataset, params.past, params.future, params.stride, params.shard_windows,
+                             params.max_gap_factor)
+        with dask_client(params.dask_address, params.workers, params.processes) as client:
+            rows = write_shard_tables(
+                writer,
+                client,
+                lambda shard: forecast_shard(store, params, spec_json, shard),
+                shards,
+                shard_name,
+                desc=f"baseline {params.method}",
+            )
+        writer.set_meta("method", LABELS[params.method])
+        writer.set_meta("dataset", dataset.artifact.version)
+        writer.set_meta("range_spec", dataset.artifact.meta["range_spec"])
+        writer.set_meta("past", params.past)
+        writer.set_meta("future", params.future)
+        writer.set_meta("windows", sum(len(s.windows) for s in shards))
+        writer.set_meta("rows", rows)
+
+    return store.run_stage("forecast", CODE_VERSION, params, [dataset.artifact.version], build)

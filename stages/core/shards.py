@@ -1,0 +1,133 @@
+"""Shards of windows over a dataset artifact, and Dask execution that writes one table per shard.
+
+Shared by every stage that maps windows of a dataset to rows (the SPFNet forecast stage and the
+baselines): a shard is a run of consecutive windows of one sequence, processed by one Dask task
+that reads only the frames it needs; the driver writes each shard's table as it completes.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import pyarrow as pa
+from dask.distributed import Client, as_completed
+from tqdm import tqdm
+
+import schemas.tables  # noqa: F401  (registers the frames/points schemas for reading)
+from stages.core.errors import InputError
+from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
+from stages.core.windows import Window, find_windows
+
+
+@dataclass(frozen=True)
+class DatasetView:
+    """A dataset artifact with its sequence artifacts and range-map spec (JSON of RangeMapSpec)."""
+
+    artifact: Artifact
+    sequences: list[Artifact]
+    spec_json: str
+
+
+@dataclass(frozen=True)
+class Shard:
+    """Consecutive windows of one sequence artifact, written as one table."""
+
+    index: int
+    sequence_version: str
+    windows: tuple[Window, ...]
+
+
+def load_dataset(store: ArtifactStore, version: str) -> DatasetView:
+    """Resolve a ``dataset`` artifact and its sequences; InputError if ``version`` is another stage."""
+    artifact = store.get(version)
+    if artifact.stage != "dataset":
+        raise InputError(f"artifact {artifact.stage}/{artifact.version} is not a dataset artifact")
+    meta = artifact.meta
+    if "range_spec" not in meta or not meta.get("sequences"):
+        raise InputError(f"dataset {artifact.version}: manifest meta lacks 'range_spec' or 'sequences'")
+    spec_json = json.dumps(meta["range_spec"], sort_keys=True)
+    return DatasetView(artifact, [store.get(v) for v in meta["sequences"]], spec_json)
+
+
+def plan_shards(
+    dataset: DatasetView, past: int, future: int, stride: int, shard_windows: int, max_gap_factor: float = 1.5
+) -> list[Shard]:
+    """Windows of every sequence, cut into shards of at most ``shard_windows`` windows."""
+    shards: list[Shard] = []
+    for sequence in dataset.sequences:
+        table = sequence.read_table("frames.parquet", columns=["sequence", "frame", "timestamp"]).sort_by("frame")
+        if table.num_rows == 0:
+            continue
+        name = table.column("sequence")[0].as_py()
+        windows = find_windows(
+            name,
+            table.column("frame").to_numpy(),
+            table.column("timestamp").to_numpy(),
+            past,
+            future,
+            stride,
+            max_gap_factor,
+        )
+        for start in range(0, len(windows), shard_windows):
+            chunk = tuple(windows[start : start + shard_windows])
+            shards.append(Shard(len(shards), sequence.version, chunk))
+    if not shards:
+        raise InputError(
+            f"dataset {dataset.artifact.version}: no window of {past} past + {future} future frames in any sequence"
+        )
+    return shards
+
+
+def shard_frame_rows(shard: Shard) -> tuple[int, int]:
+    """First and last row (inclusive) of the frames table that the shard's windows touch."""
+    return min(w.rows[0] for w in shard.windows), max(w.rows[-1] for w in shard.windows)
+
+
+def read_frames_slice(sequence: Artifact, first: int, last: int) -> pa.Table:
+    """Rows ``first..last`` (inclusive) of a sequence's frames table, sorted by frame."""
+    frames = sequence.read_table("frames.parquet", columns=["frame"]).column("frame").to_numpy()
+    order = np.sort(frames)
+    lo, hi = int(order[first]), int(order[last])
+    table = sequence.read_table("frames.parquet", filters=[("frame", ">=", lo), ("frame", "<=", hi)])
+    return table.sort_by("frame")
+
+
+def read_points_by_frame(sequence: Artifact, frames: list[int]) -> dict[int, np.ndarray]:
+    """Raw scans of the given frames: {frame: (K,3) float32 x y z metres in its sensor frame}."""
+    wanted = sorted(set(int(f) for f in frames))
+    table = sequence.read_table(
+        "points.parquet", columns=["frame", "x", "y", "z"], filters=[("frame", "in", wanted)]
+    )
+    frame = table.column("frame").to_numpy()
+    xyz = np.stack([table.column(c).to_numpy() for c in ("x", "y", "z")], axis=1).astype(np.float32)
+    order = np.argsort(frame, kind="stable")
+    frame, xyz = frame[order], xyz[order]
+    bounds = np.searchsorted(frame, wanted + [wanted[-1] + 1]) if wanted else []
+    return {f: xyz[bounds[i] : bounds[i + 1]] for i, f in enumerate(wanted)}
+
+
+def write_shard_tables(
+    writer: ArtifactWriter,
+    client: Client,
+    task: Callable[[Shard], pa.Table],
+    shards: list[Shard],
+    name_of: Callable[[int], str],
+    desc: str,
+) -> int:
+    """Run ``task`` on every shard on Dask and write each result as ``name_of(shard.index)``.
+
+    Returns the total number of rows written. Tables are written in completion order, so at most
+    the finished-but-unwritten results are held in memory.
+    """
+    futures = [client.submit(task, shard, pure=False) for shard in shards]
+    index_of = {future.key: shard.index for future, shard in zip(futures, shards, strict=True)}
+    rows = 0
+    for future in tqdm(as_completed(futures), total=len(futures), desc=desc, unit="shard"):
+        table = future.result()
+        writer.write_table(name_of(index_of[future.key]), table)
+        rows += table.num_rows
+        future.release()
+    return rows

@@ -1,0 +1,240 @@
+"""The scan-evaluation stage: forecast artifacts in, Table-1 report artifact out (CD, EMD, pictures).
+
+Scores every forecasts row of every given forecast artifact on Dask (one task per shard) against
+the truth of its dataset, aggregates per step, per horizon and on average, and writes the report:
+``table1.md``/``table1.csv`` (methods x settings), ``scan_metrics.json`` (one record per method
+and step), ``settings.json``, ``frames.json`` (one record per scored frame), ``report.md`` and
+PNG pictures. With ``out_dir`` the same files are also written to that local folder.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+from dask.distributed import as_completed
+from pydantic import Field
+from tqdm import tqdm
+
+import schemas.forecasts  # noqa: F401  (registers the forecasts schema for reading)
+from schemas.forecasts import forecasts_arrays, shard_names, table_spec_json
+from schemas.tables import frames_arrays
+from stages.core.compute import dask_client
+from stages.core.config import StageParams
+from stages.core.errors import InputError
+from stages.core.shards import DatasetView, load_dataset, read_points_by_frame
+from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
+from stages.evaluate.scan_metrics import Truth, same_spec, score_dicts, score_shard
+from stages.evaluate.scan_plots import bev_figure, horizon_figure, range_figure
+from stages.evaluate.scan_report import (
+    report_markdown,
+    setting_records,
+    step_records,
+    table1,
+    table_csv,
+    table_markdown,
+)
+from stages.geometry.emd import EMD_POINTS
+from stages.geometry.rangemap import RangeMapSpec, unproject
+
+CODE_VERSION = "1"
+STAGE = "evaluate-scans"
+
+
+class ScanEvalParams(StageParams):
+    """Parameters of the scan evaluation."""
+
+    truth: Truth = "points"
+    """``points``: raw scans (default); ``rangemap``: range-map reconstructions of the true scans."""
+    emd_points: int = Field(EMD_POINTS, ge=1)
+    """Subsample size of each cloud for the exact EMD."""
+    seed: int = 0
+    """Seed of the EMD subsamples."""
+    horizons: tuple[float, ...] = (1.0, 3.0)
+    """Settings: forecast horizons in seconds."""
+    origin_stride: int = Field(1, ge=1)
+    """Score only windows whose origin frame is a multiple of this (1 = every window)."""
+    dask_address: str | None = Field(default=None, exclude=True)
+    """Scheduler address; None starts a LocalCluster. Not part of the version."""
+    workers: int = Field(default=2, ge=1, exclude=True)
+    """LocalCluster workers. Not part of the version."""
+    processes: bool = Field(default=True, exclude=True)
+    """LocalCluster worker processes (False: threads in this process, for in-memory stores)."""
+    out_dir: str | None = Field(default=None, exclude=True)
+    """Also write the report files to this local folder. Not part of the version."""
+
+
+@dataclass(frozen=True)
+class ForecastInput:
+    """A forecast artifact with its shards, its dataset and the dataset's label in the report."""
+
+    artifact: Artifact
+    shards: list[str]
+    dataset: DatasetView
+    label: str
+
+
+def sequence_map(dataset: DatasetView) -> dict[str, Artifact]:
+    """{sequence name: ingest artifact} of a dataset (names from its meta, else from each sequence's)."""
+    names = dataset.artifact.meta.get("sequence_names") or [s.meta.get("sequence") for s in dataset.sequences]
+    return dict(zip(names, dataset.sequences, strict=True))
+
+
+def resolve_forecasts(store: ArtifactStore, versions: list[str]) -> list[ForecastInput]:
+    """Load forecast artifacts and their datasets; InputError for a wrong stage, empty or mismatched one."""
+    if not versions:
+        raise InputError("no forecast artifact given")
+    artifacts = [store.get(v) for v in versions]
+    datasets: dict[str, DatasetView] = {}
+    for artifact in artifacts:
+        if artifact.stage != "forecast":
+            raise InputError(f"artifact {artifact.stage}/{artifact.version} is not a forecast artifact")
+        version = artifact.meta.get("dataset")
+        if version is None:
+            raise InputError(f"forecast {artifact.version}: manifest meta has no 'dataset'")
+        if version not in datasets:
+            datasets[version] = load_dataset(store, version)
+    sources = [d.artifact.params.get("source", "dataset") for d in datasets.values()]
+    labels = {
+        v: (s if sources.count(s) == 1 else f"{s}:{v[:6]}") for v, s in zip(datasets, sources, strict=True)
+    }
+    inputs = []
+    for artifact in artifacts:
+        dataset = datasets[artifact.meta["dataset"]]
+        shards = shard_names(artifact.files)
+        if not shards or not artifact.meta.get("rows"):
+            raise InputError(f"forecast {artifact.version} ({artifact.meta.get('method')}) is empty: no rows")
+        spec = json.dumps(artifact.meta.get("range_spec"))
+        if not same_spec(spec, dataset.spec_json):
+            raise InputError(
+                f"forecast {artifact.version}: range-map spec {artifact.meta.get('range_spec')} does not "
+                f"match its dataset {dataset.artifact.version}'s {dataset.artifact.meta['range_spec']}"
+            )
+        inputs.append(ForecastInput(artifact, shards, dataset, labels[dataset.artifact.version]))
+    return inputs
+
+
+def score_all(params: ScanEvalParams, inputs: list[ForecastInput]) -> pd.DataFrame:
+    """Score every shard of every forecast on Dask -> one row per scored frame (with a dataset column)."""
+    sequences = {fi.dataset.artifact.version: sequence_map(fi.dataset) for fi in inputs}
+    tasks = [(fi, shard) for fi in inputs for shard in fi.shards]
+    rows: list[dict] = []
+    with dask_client(params.dask_address, params.workers, params.processes) as client:
+        futures = {
+            client.submit(
+                score_shard, fi.artifact, shard, sequences[fi.dataset.artifact.version], fi.dataset.spec_json,
+                params.truth, params.emd_points, params.seed, params.origin_stride, pure=False,
+            ): fi.label
+            for fi, shard in tasks
+        }
+        for future in tqdm(as_completed(list(futures)), total=len(futures), desc="score scans", unit="shard"):
+            rows.extend({**r, "dataset": futures[future]} for r in score_dicts(future.result()))
+    if not rows:
+        raise InputError("no forecast frame was scored (origin_stride may skip every window)")
+    return pd.DataFrame(rows).astype({"cd": float, "cd_sum": float, "emd": float})
+
+
+def example_pictures(inputs: list[ForecastInput], frames: pd.DataFrame) -> dict[str, bytes]:
+    """BEV and range-map pictures of one window common to all forecasts of each dataset, last common step."""
+    pictures: dict[str, bytes] = {}
+    for label in dict.fromkeys(fi.label for fi in inputs):
+        mine = [fi for fi in inputs if fi.label == label]
+        rows = frames[frames["dataset"] == label]
+        keys = rows.groupby(["sequence", "origin_frame"])["forecast"].nunique()
+        common = keys[keys == rows["forecast"].nunique()]
+        sequence, origin = (common.index[0] if len(common) else keys.index[0])
+        at = rows[(rows["sequence"] == sequence) & (rows["origin_frame"] == origin)]
+        step = int(at.groupby("forecast")["step"].max().min())
+        frame = int(at.loc[at["step"] == step, "frame"].iloc[0])
+        spec = RangeMapSpec.model_validate_json(mine[0].dataset.spec_json)
+        ranges, clouds = {}, {}
+        for fi in mine:
+            found = _forecast_row(fi, sequence, origin, step)
+            if found is not None:
+                ranges[fi.artifact.meta["method"]], mask = found
+                clouds[fi.artifact.meta["method"]] = unproject(ranges[fi.artifact.meta["method"]], mask, spec)
+        seq_artifact = sequence_map(mine[0].dataset)[sequence]
+        scans = read_points_by_frame(seq_artifact, [origin, frame])
+        true_range = _true_range(seq_artifact, frame)
+        caption = f"{label} {sequence} origin frame {origin}, step {step} (frame {frame})"
+        pictures[f"bev-{_safe(label)}.png"] = bev_figure(scans[origin], clouds, scans[frame], caption)
+        pictures[f"range-{_safe(label)}.png"] = range_figure(true_range, ranges, caption)
+    return pictures
+
+
+def _safe(label: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_" else "_" for c in label)
+
+
+def _forecast_row(fi: ForecastInput, sequence: str, origin: int, step: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """(range (H,W), mask (H,W)) of one forecasts row, or None when the forecast lacks it."""
+    filters = [("sequence", "=", sequence), ("origin_frame", "=", origin), ("step", "=", step)]
+    for shard in fi.shards:
+        table = fi.artifact.read_table(shard, filters=filters)
+        if table.num_rows:
+            arrays = forecasts_arrays(table, table_spec_json(table.schema))
+            return arrays["range"][0], arrays["mask"][0]
+    return None
+
+
+def _true_range(sequence: Artifact, frame: int) -> np.ndarray:
+    """Range map (H,W) of one frame of a sequence artifact."""
+    table = sequence.read_table("frames.parquet", filters=[("frame", "=", frame)])
+    return frames_arrays(table)["range"][0]
+
+
+def build_report(params: ScanEvalParams, inputs: list[ForecastInput], frames: pd.DataFrame) -> dict[str, bytes]:
+    """Every report file: {name: bytes}."""
+    steps = step_records(frames)
+    settings = [
+        record
+        for label in dict.fromkeys(frames["dataset"])
+        for record in setting_records(frames[frames["dataset"] == label], params.horizons, label)
+    ]
+    table = table1(settings)
+    sources = {}
+    for fi in inputs:
+        method = fi.artifact.meta["method"]
+        sources[method] = ", ".join(filter(None, [sources.get(method), fi.artifact.version]))
+    files = {
+        "table1.md": table_markdown(table).encode(),
+        "table1.csv": table_csv(table).encode(),
+        "scan_metrics.json": json.dumps(steps, indent=2).encode(),
+        "settings.json": json.dumps(settings, indent=2).encode(),
+        "frames.json": frames.replace({np.nan: None}).to_json(orient="records", indent=1).encode(),
+        "report.md": report_markdown(table, settings, params.truth, params.emd_points, params.seed,
+                                     sources).encode(),
+        "cd_by_step.png": horizon_figure(steps, "cd", "m^2"),
+        "emd_by_step.png": horizon_figure(steps, "emd", "m"),
+    }
+    files.update(example_pictures(inputs, frames))
+    return files
+
+
+def run_evaluate_scans(store: ArtifactStore, params: ScanEvalParams, forecast_versions: list[str]) -> Artifact:
+    """Score forecast artifacts against their datasets; publish (and optionally copy out) the report."""
+    inputs = resolve_forecasts(store, forecast_versions)
+
+    def build(writer: ArtifactWriter) -> None:
+        frames = score_all(params, inputs)
+        for name, data in build_report(params, inputs, frames).items():
+            writer.write_bytes(name, data)
+        writer.set_meta("truth", params.truth)
+        writer.set_meta("methods", sorted(frames["method"].unique()))
+        writer.set_meta("frames", int(len(frames)))
+
+    artifact = store.run_stage(STAGE, CODE_VERSION, params, [fi.artifact.version for fi in inputs], build)
+    if params.out_dir:
+        write_out(artifact, params.out_dir)
+    return artifact
+
+
+def write_out(artifact: Artifact, out_dir: str) -> None:
+    """Copy every report file of ``artifact`` into the local folder ``out_dir``."""
+    os.makedirs(out_dir, exist_ok=True)
+    for name in artifact.files:
+        with open(os.path.join(out_dir, name), "wb") as f:
+            f.write(artifact.read_bytes(name))

@@ -1,0 +1,309 @@
+"""End-to-end trajectory evaluation: Hungarian matching on pairwise minADE, ADE/FDE over recall, AADE/AFDE.
+
+Protocol (paper section 4, supplement section 4):
+
+1. Per sample, pairwise minADE between every predicted and every ground-truth trajectory: the
+   mean displacement over the steps where the ground truth exists, minimum over the K modes;
+   pairwise minFDE at the ground truth's last existing step, minimum over modes independently.
+2. Pairs with minADE > max_ade are infeasible: they get a large cost before scipy's Hungarian
+   assignment on the minADE matrix, and any infeasible pair it still returns is dropped. The
+   matched feasible pairs are the true-positive candidates.
+3. With G ground-truth trajectories in all, the pairs are sorted by minADE; recall level
+   r_l = l / L (l = 1..L) uses the first k = ceil(l G / L) pairs, if there are that many: ADE at r_l
+   is their mean minADE, FDE at r_l their mean minFDE.
+4. Max recall = pairs / G. Over several methods, AADE / AFDE average ADE / FDE over the levels up to
+   the common recall (the smallest max recall of the methods).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pyarrow as pa
+from scipy.optimize import linear_sum_assignment
+
+from schemas.trajectories import num_steps_of
+from stages.core.errors import InputError
+
+INFEASIBLE_COST = 1e9
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """Dense ground truth of G trajectories over N steps.
+
+    samples (S,) sample names; sample_of (G,) index into samples, sorted; track_ids (G,);
+    xy (G, N, 2) metres (NaN where missing); valid (G, N) bool; last (G,) last valid step index.
+    """
+
+    samples: np.ndarray
+    sample_of: np.ndarray
+    track_ids: np.ndarray
+    xy: np.ndarray
+    valid: np.ndarray
+    last: np.ndarray
+
+    @property
+    def num_steps(self) -> int:
+        return int(self.xy.shape[1])
+
+
+@dataclass(frozen=True)
+class Predictions:
+    """Dense predictions of U trajectories with up to K modes over N steps.
+
+    sample_of (U,) index into the ground truth's samples (-1: sample without ground truth);
+    track_ids (U,); xy (U, K, N, 2) metres, NaN for modes a trajectory does not have.
+    """
+
+    sample_of: np.ndarray
+    track_ids: np.ndarray
+    xy: np.ndarray
+
+
+@dataclass(frozen=True)
+class MatchedPairs:
+    """True-positive candidates of one method (P pairs) sorted by minADE: ade (P,), fde (P,) metres,
+    pred_index (P,), gt_index (P,); num_gt = G."""
+
+    ade: np.ndarray
+    fde: np.ndarray
+    pred_index: np.ndarray
+    gt_index: np.ndarray
+    num_gt: int
+
+
+def _columns(table: pa.Table, names: list[str], source: str) -> list[np.ndarray]:
+    """Numpy columns of a trajectory table; InputError naming the source and any missing column or null."""
+    missing = [n for n in names if n not in table.column_names]
+    if missing:
+        raise InputError(f"{source}: trajectory table lacks column(s) {missing} (has {table.column_names})")
+    out = []
+    for name in names:
+        col = table.column(name)
+        if col.null_count:
+            raise InputError(f"{source}: column {name!r} has {col.null_count} null values")
+        out.append(col.to_numpy(zero_copy_only=False))
+    return out
+
+
+def _check_positions(xy: np.ndarray, steps: np.ndarray, num_steps: int, source: str) -> None:
+    """Finite positions and steps within 1..N; InputError naming the first bad row otherwise."""
+    bad = np.nonzero(~np.isfinite(xy).all(axis=1))[0]
+    if bad.size:
+        raise InputError(f"{source}: row {bad[0]}: x/y is NaN or infinite")
+    bad = np.nonzero((steps < 1) | (steps > num_steps))[0]
+    if bad.size:
+        raise InputError(f"{source}: row {bad[0]}: step {steps[bad[0]]} outside 1..{num_steps}")
+
+
+def _group(keys: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Lexicographic groups of rows by key columns: (group index per row (R,), first row of each group)."""
+    order = np.lexsort(keys[::-1])
+    sorted_keys = [k[order] for k in keys]
+    change = np.zeros(order.size, dtype=bool)
+    if order.size:
+        change[0] = True
+        for k in sorted_keys:
+            change[1:] |= k[1:] != k[:-1]
+    group_sorted = np.cumsum(change) - 1
+    group = np.empty(order.size, dtype=np.int64)
+    group[order] = group_sorted
+    return group, order[change]
+
+
+def load_ground_truth(table: pa.Table, source: str = "ground truth", num_steps: int | None = None) -> GroundTruth:
+    """Dense ground truth from a trajectory table; N from its metadata, `num_steps`, or the largest step."""
+    samples, track_ids, steps, x, y = _columns(table, ["sample", "track_id", "step", "x", "y"], source)
+    samples = samples.astype(str)
+    steps = steps.astype(np.int64)
+    if samples.size == 0:
+        raise InputError(f"{source}: no ground-truth trajectories")
+    n = num_steps or num_steps_of(table, source) or int(steps.max())
+    xy = np.stack([x, y], axis=1).astype(np.float64)
+    _check_positions(xy, steps, n, source)
+    names, sample_code = np.unique(samples, return_inverse=True)
+    group, first = _group([sample_code, track_ids])
+    dense = np.full((first.size, n, 2), np.nan)
+    valid = np.zeros((first.size, n), dtype=bool)
+    dup = _duplicates(group, steps)
+    if dup.any():
+        row = int(np.nonzero(dup)[0][0])
+        raise InputError(f"{source}: sample {samples[row]!r} track {track_ids[row]} step {steps[row]} appears twice")
+    dense[group, steps - 1] = xy
+    valid[group, steps - 1] = True
+    last = n - 1 - np.argmax(valid[:, ::-1], axis=1)
+    return GroundTruth(names, sample_code[first], track_ids[first].astype(np.int64), dense, valid, last)
+
+
+def _duplicates(group: np.ndarray, steps: np.ndarray, modes: np.ndarray | None = None) -> np.ndarray:
+    """(R,) bool marking rows whose (group, [mode,] step) appeared in an earlier row."""
+    key = group * (steps.max() + 1) + steps
+    if modes is not None:
+        key = key * (modes.max() + 1) + modes
+    _, first = np.unique(key, return_index=True)
+    dup = np.ones(key.size, dtype=bool)
+    dup[first] = False
+    return dup
+
+
+def load_predictions(table: pa.Table, gt: GroundTruth, source: str = "predictions") -> Predictions:
+    """Dense predictions from a trajectory table with modes; every (sample, track, mode) needs steps 1..N."""
+    cols = _columns(table, ["sample", "track_id", "step", "x", "y", "mode"], source)
+    samples, track_ids, steps, x, y, modes = cols
+    samples, steps, modes = samples.astype(str), steps.astype(np.int64), modes.astype(np.int64)
+    n = gt.num_steps
+    declared = num_steps_of(table, source)
+    if declared is not None and declared != n:
+        raise InputError(f"{source}: horizon spf2.num_steps={declared} but the ground truth has {n} steps")
+    if samples.size == 0:
+        return Predictions(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 1, n, 2)))
+    xy = np.stack([x, y], axis=1).astype(np.float64)
+    _check_positions(xy, steps, n, source)
+    if (modes < 0).any():
+        raise InputError(f"{source}: row {int(np.argmax(modes < 0))}: negative mode")
+    names, sample_code = np.unique(samples, return_inverse=True)
+    group, first = _group([sample_code, track_ids])
+    dup = _duplicates(group, steps, modes)
+    if dup.any():
+        row = int(np.nonzero(dup)[0][0])
+        raise InputError(
+            f"{source}: sample {samples[row]!r} track {track_ids[row]} mode {modes[row]} step {steps[row]} appears twice"
+        )
+    num_modes = int(modes.max()) + 1
+    dense = np.full((first.size, num_modes, n, 2), np.nan)
+    dense[group, modes, steps - 1] = xy
+    _check_complete(dense, samples[first], track_ids[first], np.unique(np.c_[group, modes], axis=0), source)
+    lookup = {name: k for k, name in enumerate(gt.samples)}
+    sample_of = np.array([lookup.get(name, -1) for name in names])[sample_code[first]]
+    return Predictions(sample_of.astype(np.int64), track_ids[first].astype(np.int64), dense)
+
+
+def _check_complete(
+    dense: np.ndarray, samples: np.ndarray, track_ids: np.ndarray, present: np.ndarray, source: str
+) -> None:
+    """Every present (trajectory, mode) of dense (U, K, N, 2) must have all N steps; InputError otherwise."""
+    filled = ~np.isnan(dense[present[:, 0], present[:, 1], :, 0])  # (Q, N)
+    incomplete = np.nonzero(~filled.all(axis=1))[0]
+    if incomplete.size:
+        u, mode = present[incomplete[0]]
+        missing = (np.nonzero(~filled[incomplete[0]])[0] + 1).tolist()
+        raise InputError(
+            f"{source}: prediction for sample {samples[u]!r} track {track_ids[u]} mode {mode} misses steps "
+            f"{missing} of 1..{dense.shape[2]}: a prediction must give every step (continue lost tracks "
+            "with their motion model)"
+        )
+
+
+def pairwise_errors(pred_xy: np.ndarray, gt_xy: np.ndarray, gt_valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pairwise minADE and minFDE of predictions (U, K, N, 2) against ground truth (V, N, 2), valid (V, N).
+
+    Returns (U, V) minADE (mean over valid steps, min over modes) and (U, V) minFDE (at each ground
+    truth's last valid step, min over modes), metres. Modes that are NaN are ignored.
+    """
+    dist = np.linalg.norm(pred_xy[:, :, None] - gt_xy[None, None], axis=-1)  # (U, K, V, N)
+    dist = np.where(gt_valid[None, None], dist, 0.0)
+    ade = dist.sum(axis=-1) / gt_valid.sum(axis=-1)[None, None]  # (U, K, V)
+    last = gt_xy.shape[1] - 1 - np.argmax(gt_valid[:, ::-1], axis=1)  # (V,)
+    fde = np.take_along_axis(dist, last[None, None, :, None], axis=-1)[..., 0]  # (U, K, V)
+    return np.fmin.reduce(ade, axis=1), np.fmin.reduce(fde, axis=1)
+
+
+def match_sample(ade: np.ndarray, max_ade: float) -> tuple[np.ndarray, np.ndarray]:
+    """Gated Hungarian assignment on a (U, V) minADE matrix -> matched feasible (pred, gt) index pairs."""
+    if ade.size == 0:
+        empty = np.zeros(0, dtype=np.int64)
+        return empty, empty
+    feasible = ade <= max_ade
+    cost = np.where(feasible, ade, INFEASIBLE_COST)
+    rows, cols = linear_sum_assignment(cost)
+    keep = feasible[rows, cols]
+    return rows[keep], cols[keep]
+
+
+def match_method(gt: GroundTruth, pred: Predictions, max_ade: float) -> MatchedPairs:
+    """Match predictions to ground truth sample by sample; pairs sorted by minADE (ties: stable order)."""
+    gt_bounds = np.searchsorted(gt.sample_of, np.arange(gt.samples.size + 1))
+    order = np.argsort(pred.sample_of, kind="stable")
+    pred_sorted = pred.sample_of[order]
+    pred_bounds = np.searchsorted(pred_sorted, np.arange(gt.samples.size + 1))
+    ades, fdes, pis, gis = [], [], [], []
+    for s in range(gt.samples.size):
+        p_rows = order[pred_bounds[s] : pred_bounds[s + 1]]
+        if p_rows.size == 0:
+            continue
+        g_rows = np.arange(gt_bounds[s], gt_bounds[s + 1])
+        ade, fde = pairwise_errors(pred.xy[p_rows], gt.xy[g_rows], gt.valid[g_rows])
+        r, c = match_sample(ade, max_ade)
+        ades.append(ade[r, c])
+        fdes.append(fde[r, c])
+        pis.append(p_rows[r])
+        gis.append(g_rows[c])
+    if not ades:
+        empty = np.zeros(0)
+        return MatchedPairs(empty, empty, empty.astype(np.int64), empty.astype(np.int64), int(gt.sample_of.size))
+    ade, fde = np.concatenate(ades), np.concatenate(fdes)
+    rank = np.argsort(ade, kind="stable")
+    return MatchedPairs(ade[rank], fde[rank], np.concatenate(pis)[rank], np.concatenate(gis)[rank], gt.sample_of.size)
+
+
+def recall_curve(pairs: MatchedPairs, num_recalls: int) -> np.ndarray:
+    """ADE/FDE over recall: (Lm, 3) rows [recall l/L, ADE, FDE] for the levels l the method reaches.
+
+    Level l uses the k = ceil(l G / L) best pairs and exists while k <= number of pairs.
+    """
+    levels = np.arange(1, num_recalls + 1)
+    k = -(-levels * pairs.num_gt // num_recalls)  # exact integer ceil(l G / L)
+    reached = k <= pairs.ade.size
+    k = k[reached]
+    ade_mean = np.cumsum(pairs.ade)[k - 1] / k if k.size else np.zeros(0)
+    fde_mean = np.cumsum(pairs.fde)[k - 1] / k if k.size else np.zeros(0)
+    return np.c_[levels[reached] / num_recalls, ade_mean, fde_mean]
+
+
+def common_levels(pairs_by_method: dict[str, MatchedPairs], num_recalls: int) -> int:
+    """Number of recall levels every method reaches: l with l / L <= common recall (exact integers)."""
+    counts = []
+    for pairs in pairs_by_method.values():
+        levels = np.arange(1, num_recalls + 1)
+        counts.append(int((levels * pairs.num_gt <= pairs.ade.size * num_recalls).sum()))
+    return min(counts)
+
+
+def evaluate_trajectories(
+    gt_table: pa.Table, pred_tables: dict[str, pa.Table], num_recalls: int = 40, max_ade: float = 4.0,
+    sources: dict[str, str] | None = None,
+) -> dict:
+    """Evaluate several methods on the same ground truth; returns the report dictionary (JSON-ready).
+
+    `{"common_recall": r, "methods": {NAME: {"aade", "afde", "max_recall", "num_gt",
+    "num_true_positives", "curve": [[recall, ade, fde], ...]}}}`. AADE/AFDE are None when the common
+    recall is below 1 / L. `sources` names each input (file or artifact) in error messages.
+    """
+    if not pred_tables:
+        raise InputError("no predictions to evaluate: give at least one method")
+    if num_recalls < 1 or not max_ade > 0:
+        raise InputError(f"num_recalls must be >= 1 and max_ade > 0 (got {num_recalls}, {max_ade})")
+    sources = sources or {}
+    gt = load_ground_truth(gt_table, sources.get("__gt__", "ground truth"))
+    pairs = {
+        name: match_method(gt, load_predictions(table, gt, sources.get(name, f"predictions {name!r}")), max_ade)
+        for name, table in pred_tables.items()
+    }
+    num_common = common_levels(pairs, num_recalls)
+    common_recall = min(p.ade.size / p.num_gt for p in pairs.values())
+    methods = {}
+    for name, p in pairs.items():
+        curve = recall_curve(p, num_recalls)
+        used = curve[:num_common]
+        methods[name] = {
+            "aade": float(used[:, 1].mean()) if num_common else None,
+            "afde": float(used[:, 2].mean()) if num_common else None,
+            "max_recall": p.ade.size / p.num_gt,
+            "num_gt": int(p.num_gt),
+            "num_true_positives": int(p.ade.size),
+            "curve": curve.tolist(),
+        }
+    return {"common_recall": common_recall, "methods": methods}
+

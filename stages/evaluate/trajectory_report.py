@@ -1,0 +1,122 @@
+"""Trajectory evaluation report: the stage entry, parquet files in, JSON and the ADE-over-recall plot out."""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import pyarrow as pa  # noqa: E402
+import pyarrow.parquet as pq  # noqa: E402
+from pydantic import BaseModel, ConfigDict, Field  # noqa: E402
+
+from schemas.trajectories import GROUND_TRUTH_FILE, PREDICTIONS_FILE  # noqa: E402
+from stages.core.errors import InputError  # noqa: E402
+from stages.core.store import Artifact, ArtifactStore  # noqa: E402
+from stages.evaluate.trajectory_metrics import evaluate_trajectories  # noqa: E402
+
+CODE_VERSION = "1"
+STAGE = "evaluate_trajectories"
+REPORT_FILE = "trajectory_metrics.json"
+PLOT_FILE = "ade_over_recall.png"
+
+
+class TrajectoryEvalParams(BaseModel):
+    """Parameters of the end-to-end trajectory evaluation."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    num_recalls: int = Field(40, ge=1)
+    """L: recall levels l / L, l = 1..L (the paper uses 40, i.e. steps of 2.5 %)."""
+    max_ade: float = Field(4.0, gt=0.0)
+    """Pairwise minADE (metres) above which a prediction/ground-truth pair is not a true positive."""
+
+
+def plot_ade_over_recall(report: dict, title: str = "ADE over recall") -> bytes:
+    """PNG of every method's ADE-over-recall curve (paper Figure 3, right), common recall marked."""
+    fig, ax = plt.subplots(figsize=(5.0, 3.6), dpi=120)
+    for name, method in report["methods"].items():
+        curve = method["curve"]
+        if curve:
+            label = name if method["aade"] is None else f"{name} (AADE {method['aade']:.3f})"
+            ax.plot([c[0] for c in curve], [c[1] for c in curve], marker=".", label=label)
+    ax.axvline(report["common_recall"], color="grey", linestyle="--", linewidth=1, label="common recall")
+    ax.set_xlabel("recall")
+    ax.set_ylabel("ADE (m)")
+    ax.set_xlim(0.0, 1.0)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def read_trajectory_file(path: str | Path) -> pa.Table:
+    """A trajectory table from a parquet file; InputError naming the file when it cannot be read."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: trajectory file not found")
+    try:
+        return pq.read_table(path)
+    except (pa.ArrowInvalid, OSError) as err:
+        raise InputError(f"{path}: not a readable parquet trajectory table ({err})") from None
+
+
+def evaluate_files(
+    gt_path: str | Path, pred_paths: dict[str, str | Path], params: TrajectoryEvalParams
+) -> dict:
+    """Evaluate parquet trajectory files: ground truth and one file per method name -> report dict."""
+    sources = {"__gt__": str(gt_path), **{name: str(p) for name, p in pred_paths.items()}}
+    preds = {name: read_trajectory_file(p) for name, p in pred_paths.items()}
+    return evaluate_trajectories(
+        read_trajectory_file(gt_path), preds, params.num_recalls, params.max_ade, sources=sources
+    )
+
+
+def write_report(report: dict, out_json: str | Path, out_png: str | Path | None = None) -> None:
+    """Write the report as JSON (and the ADE-over-recall PNG next to it unless out_png is given)."""
+    out_json = Path(out_json)
+    out_json.parent.mkdir(parents=True, exist_ok=True)
+    out_json.write_text(json.dumps(report, indent=2) + "\n")
+    png = Path(out_png) if out_png is not None else out_json.with_suffix(".png")
+    png.write_bytes(plot_ade_over_recall(report))
+
+
+def run_evaluate_trajectories(
+    store: ArtifactStore, params: TrajectoryEvalParams, gt_version: str, pred_versions: dict[str, str]
+) -> Artifact:
+    """Stage entry: evaluate method artifacts (their `trajectories.parquet`) against the ground truth
+    (`gt_trajectories.parquet` of `gt_version`) -> artifact with the JSON report and the plot."""
+    if not pred_versions:
+        raise InputError("run_evaluate_trajectories: no prediction artifacts given")
+    gt_art = store.get(gt_version)
+    pred_arts = {name: store.get(v) for name, v in pred_versions.items()}
+    for art, name in [(gt_art, GROUND_TRUTH_FILE), *[(a, PREDICTIONS_FILE) for a in pred_arts.values()]]:
+        if name not in art.files:
+            raise InputError(f"artifact {art.stage}/{art.version} has no {name} (files: {art.files})")
+
+    def build(writer) -> None:
+        sources = {"__gt__": f"{gt_art.version}/{GROUND_TRUTH_FILE}"}
+        sources.update({n: f"{a.version}/{PREDICTIONS_FILE}" for n, a in pred_arts.items()})
+        report = evaluate_trajectories(
+            gt_art.read_table(GROUND_TRUTH_FILE),
+            {n: a.read_table(PREDICTIONS_FILE) for n, a in pred_arts.items()},
+            params.num_recalls, params.max_ade, sources=sources,
+        )
+        writer.write_json(REPORT_FILE, report)
+        writer.write_bytes(PLOT_FILE, plot_ade_over_recall(report))
+        writer.set_meta("methods", {n: a.version for n, a in pred_arts.items()})
+        writer.set_meta("gt", gt_art.version)
+        writer.set_meta("common_recall", report["common_recall"])
+
+    # method names are part of the result, so they go into the version key
+    key = json.dumps(sorted(pred_versions.items()))
+    inputs = [gt_art.version, *pred_versions.values()]
+    return store.run_stage(STAGE, CODE_VERSION, params, inputs, build, extra_key=key)

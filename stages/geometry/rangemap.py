@@ -1,0 +1,486 @@
+"""Range maps: the spherical projection of a LiDAR scan onto an H x W grid, and its inverse.
+
+Paper supplement, "Preliminaries about the 2D Range Map Representation": azimuth theta = atan2(y, x),
+elevation phi = arcsin(z / r), H elevation bins over a configured field of view, W azimuth bins over
+360 degrees, pixel value = range r in metres, the FARTHEST point wins a pixel, empty pixels are 0 and
+masked out.
+
+Grid conventions (shared by `project`, `unproject`, `unproject_torch`):
+
+- Column c covers azimuth (pi - theta) in [c, c + 1) * 2 pi / W: column 0 starts behind the sensor (theta =
+  +pi) and the columns run clockwise, so straight ahead (theta = 0) is column W / 2 and the left side
+  (+y) is in the left half of the image. The column centre is theta_c = pi - (c + 0.5) * 2 pi / W.
+- Uniform mode: row i covers elevation (elev_max - phi) in [i, i + 1) * (elev_max - elev_min) / H, row 0
+  at the top; its centre is elev_max - (i + 0.5) * bin. Points outside the field of view are dropped.
+- Ring mode: row i is laser ring i (given per point, or recovered from the KITTI scan order with
+  `ring_indices`); the inverse uses the spec's per-row elevation angles `row_elevations_deg`. A KITTI
+  ring holds up to ~2150 returns, unevenly spaced (every few firings a half step), so plain binning
+  into 2048 columns loses ~8% of points to collisions; with `ring_max_shift` > 0 colliding points move
+  to a free neighbouring column of their ring (optimal per-ring assignment, see `_ring_assign`).
+
+The projection runs as a numba kernel: arctangents by a branch-free odd polynomial in float32
+(max error 4e-8 rad, below float32 resolution) over blocks of de-interleaved coordinates so that the
+compiler vectorises it, then a sequential max-scatter. Agreement with a float64 `arcsin`/`arctan2`
+reference is exact except for points within float32 rounding of a bin edge.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+from typing import TYPE_CHECKING, Literal
+
+import numba
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from stages.core.errors import InputError
+
+if TYPE_CHECKING:
+    import torch
+
+
+class RangeMapSpec(BaseModel):
+    """Geometry of a range map: grid size, elevation field of view and row mode."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    name: str
+    """Preset name (or a user-chosen label)."""
+    height: int = Field(gt=0)
+    """H: number of rows (elevation bins or laser rings)."""
+    width: int = Field(gt=0)
+    """W: number of columns (azimuth bins over 360 degrees)."""
+    elev_min_deg: float
+    """Lower elevation edge of the field of view (degrees); uniform mode drops points at or below it."""
+    elev_max_deg: float
+    """Upper elevation edge of the field of view (degrees); uniform mode drops points above it."""
+    mode: Literal["uniform", "ring"] = "uniform"
+    """"uniform": H equal elevation bins; "ring": row = laser ring index."""
+    row_elevations_deg: tuple[float, ...] | None = None
+    """Ring mode only: elevation of each row's laser (H values, degrees, top row first), used by the inverse."""
+    ring_max_shift: int = Field(0, ge=0)
+    """Ring mode only: a point whose azimuth bin is taken may move up to this many columns along its ring.
+    Columns are then chosen by an optimal assignment per ring (most points kept, then least total shift,
+    then nearer points dropped first); 0 = plain binning where the farthest point wins."""
+
+    @model_validator(mode="after")
+    def _check(self) -> RangeMapSpec:
+        if not self.elev_min_deg < self.elev_max_deg:
+            raise ValueError(f"elev_min_deg {self.elev_min_deg} must be < elev_max_deg {self.elev_max_deg}")
+        if self.mode == "ring":
+            if self.row_elevations_deg is None or len(self.row_elevations_deg) != self.height:
+                raise ValueError("ring mode needs row_elevations_deg with one angle per row")
+        elif self.row_elevations_deg is not None or self.ring_max_shift:
+            raise ValueError("row_elevations_deg and ring_max_shift are only used in ring mode")
+        return self
+
+    @property
+    def elev_bin_deg(self) -> float:
+        """Height of one uniform elevation bin in degrees."""
+        return (self.elev_max_deg - self.elev_min_deg) / self.height
+
+    @property
+    def azim_bin_deg(self) -> float:
+        """Width of one azimuth bin in degrees."""
+        return 360.0 / self.width
+
+    def row_elevations(self) -> np.ndarray:
+        """(H,) float64 elevation (radians) the inverse assigns to each row: bin centres or ring angles."""
+        if self.mode == "ring":
+            return np.deg2rad(np.asarray(self.row_elevations_deg, dtype=np.float64))
+        centres = self.elev_max_deg - (np.arange(self.height) + 0.5) * self.elev_bin_deg
+        return np.deg2rad(centres)
+
+    def col_azimuths(self) -> np.ndarray:
+        """(W,) float64 azimuth theta (radians) of each column centre."""
+        return np.pi - (np.arange(self.width) + 0.5) * (2.0 * np.pi / self.width)
+
+
+KITTI_HDL64_RING_ELEVATIONS_DEG: tuple[float, ...] = (
+    2.61, 2.23, 1.99, 1.54, 1.25, 0.84, 0.57, 0.18, -0.16, -0.57, -0.87, -1.21, -1.57, -1.86, -2.17, -2.52,
+    -2.84, -3.24, -3.52, -3.91, -4.22, -4.58, -4.89, -5.18, -5.55, -5.86, -6.15, -6.42, -6.78, -7.14, -7.38,
+    -7.77, -8.39, -8.91, -9.37, -9.76, -10.22, -10.82, -11.32, -11.74, -12.20, -12.62, -13.15, -13.67,
+    -14.24, -14.68, -15.18, -15.55, -16.17, -16.69, -17.26, -17.71, -18.21, -18.63, -19.07, -19.63, -20.13,
+    -20.79, -21.26, -21.68, -22.11, -22.75, -23.21, -23.74,
+)
+"""Median elevation (degrees, as seen from the sensor origin) of each ring of the KITTI HDL-64E, measured
+with `estimate_row_elevations` on the six real scans in fixtures/real/kitti_odometry_scans (the test
+`test_ring_preset_elevations_match_real_scans` re-measures them)."""
+
+PRESETS: dict[str, RangeMapSpec] = {
+    spec.name: spec
+    for spec in (
+        RangeMapSpec(name="paper-120x1024", height=120, width=1024, elev_min_deg=-30.0, elev_max_deg=10.0),
+        RangeMapSpec(name="kitti-hdl64", height=64, width=2048, elev_min_deg=-24.9, elev_max_deg=2.0),
+        RangeMapSpec(
+            name="kitti-hdl64-ring",
+            height=64,
+            width=2048,
+            elev_min_deg=-24.9,
+            elev_max_deg=2.0,
+            mode="ring",
+            row_elevations_deg=KITTI_HDL64_RING_ELEVATIONS_DEG,
+            ring_max_shift=1,
+        ),
+        RangeMapSpec(name="nuscenes-hdl32", height=32, width=1024, elev_min_deg=-30.67, elev_max_deg=10.67),
+        RangeMapSpec(name="tiny-32x512", height=32, width=512, elev_min_deg=-25.2323, elev_max_deg=2.4323),
+    )
+}
+"""Named range-map presets (see the contract and the README's keep-fraction table)."""
+
+
+def get_preset(name: str) -> RangeMapSpec:
+    """Look up a preset by name; InputError listing the known names if unknown."""
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise InputError(f"unknown range-map preset {name!r}; known presets: {', '.join(sorted(PRESETS))}") from None
+
+
+def _fit_atan_coefficients(num_terms: int = 8) -> tuple[float, ...]:
+    """Odd polynomial q * P(q^2) ~ atan(q) on [0, 1], near-minimax by Lawson-weighted least squares."""
+    q = 0.5 + 0.5 * np.cos(np.linspace(0.0, np.pi, 4001))
+    basis = np.stack([q ** (2 * k + 1) for k in range(num_terms)], axis=1)
+    weights = np.ones_like(q)
+    for _ in range(50):
+        coef = np.linalg.lstsq(basis * weights[:, None], np.arctan(q) * weights, rcond=None)[0]
+        err = np.abs(basis @ coef - np.arctan(q))
+        weights = weights * (1.0 + err / err.max())
+    return tuple(float(c) for c in coef)
+
+
+_A0, _A1, _A2, _A3, _A4, _A5, _A6, _A7 = (np.float32(c) for c in _fit_atan_coefficients())
+_PI32 = np.float32(np.pi)
+_HALF_PI32 = np.float32(np.pi / 2)
+_BLOCK = 1024
+_FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}  # all fast-math flags except no-NaN / no-Inf
+_NUMBA_OPTS = {"fastmath": _FASTMATH, "error_model": "numpy", "boundscheck": False, "cache": True}
+
+
+@numba.njit(inline="always", **_NUMBA_OPTS)
+def _atan2f(y: np.float32, x: np.float32) -> np.float32:
+    """Branch-free float32 atan2 (radians, in [-pi, pi]) via the fitted polynomial."""
+    ax = abs(x)
+    ay = abs(y)
+    hi = max(ax, ay)
+    q = min(ax, ay) / hi if hi > 0 else np.float32(0.0)
+    q2 = q * q
+    a = q * (_A0 + q2 * (_A1 + q2 * (_A2 + q2 * (_A3 + q2 * (_A4 + q2 * (_A5 + q2 * (_A6 + q2 * _A7)))))))
+    a = _HALF_PI32 - a if ay > ax else a
+    a = _PI32 - a if x < 0 else a
+    return -a if y < 0 else a
+
+
+@numba.njit(**_NUMBA_OPTS)
+def _pixels_kernel(
+    xyz: np.ndarray,
+    rings: np.ndarray,
+    use_rings: bool,
+    height: int,
+    width: int,
+    elev_max: float,
+    rows_per_rad: float,
+    pix: np.ndarray,
+    rng: np.ndarray,
+) -> None:
+    """Per point: flat pixel index (height * width = dropped) into pix (K,) int64, range into rng (K,)."""
+    n = xyz.shape[0]
+    cols_per_rad = np.float32(width / (2.0 * math.pi))
+    em = np.float32(elev_max)
+    rpr = np.float32(rows_per_rad)
+    dropped = height * width
+    xs = np.empty(_BLOCK, np.float32)
+    ys = np.empty(_BLOCK, np.float32)
+    zs = np.empty(_BLOCK, np.float32)
+    for start in range(0, n, _BLOCK):
+        m = min(_BLOCK, n - start)
+        for j in range(m):
+            xs[j] = xyz[start + j, 0]
+            ys[j] = xyz[start + j, 1]
+            zs[j] = xyz[start + j, 2]
+        for j in range(m):
+            x = xs[j]
+            y = ys[j]
+            z = zs[j]
+            rxy2 = x * x + y * y
+            r = np.sqrt(rxy2 + z * z)
+            colf = (_PI32 - _atan2f(y, x)) * cols_per_rad
+            col = np.int64(colf)
+            col = col - width if col >= width else col
+            if use_rings:
+                row = np.int64(rings[start + j])
+                ok = (row >= 0) & (row < height) & (r > 0) & (r < np.inf)
+            else:
+                rowf = (em - _atan2f(z, np.sqrt(rxy2))) * rpr
+                row = np.int64(rowf)
+                ok = (rowf >= 0) & (row < height) & (r > 0) & (r < np.inf)
+            pix[start + j] = row * width + col if ok else dropped
+            rng[start + j] = r
+
+
+@numba.njit(**_NUMBA_OPTS)
+def _scatter_max(pix: np.ndarray, rng: np.ndarray, flat: np.ndarray) -> None:
+    """flat[p] = max over points with pix == p of rng (flat has one extra trash cell at the end)."""
+    flat[:] = 0.0
+    for i in range(pix.shape[0]):
+        p = pix[i]
+        flat[p] = max(flat[p], rng[i])
+
+
+@numba.njit(**_NUMBA_OPTS)
+def _sort_by_pixel(flat: np.ndarray, num_pixels: int) -> tuple[np.ndarray, np.ndarray]:
+    """Counting sort of points by flat pixel: (order (K,), start (num_pixels + 2,)); stable."""
+    start = np.zeros(num_pixels + 2, np.int64)
+    for i in range(flat.shape[0]):
+        start[flat[i] + 1] += 1
+    for p in range(num_pixels + 1):
+        start[p + 1] += start[p]
+    order = np.empty(flat.shape[0], np.int64)
+    fill = start.copy()
+    for i in range(flat.shape[0]):
+        order[fill[flat[i]]] = i
+        fill[flat[i]] += 1
+    return order, start
+
+
+@numba.njit(**_NUMBA_OPTS)
+def _ring_assign(flat: np.ndarray, rng: np.ndarray, height: int, width: int, max_shift: int) -> np.ndarray:
+    """Move colliding points up to max_shift columns along their ring by dynamic programming.
+
+    Per ring, points sorted by target column are given distinct columns within +-max_shift of their
+    target (or dropped), minimising 1000 * drops + total shift - 0.5 * (normalised range of dropped points).
+    The DP state is the last used column relative to the current target: -max_shift-1 ("free") .. +max_shift.
+
+    Returns:
+        (K,) int64 new flat pixel per point (height * width = dropped).
+    """
+    num_pixels = height * width
+    order, start = _sort_by_pixel(flat, num_pixels)
+    out = np.full(flat.shape[0], num_pixels, np.int64)
+    num_states = 2 * max_shift + 2
+    drop_option = 2 * max_shift + 1
+    far = np.float32(1.0)
+    for i in range(rng.shape[0]):
+        far = max(far, rng[i])
+    cost = np.empty(num_states)
+    shifted = np.empty(num_states)
+    source = np.empty(num_states, np.int64)
+    new_cost = np.empty(num_states)
+    for ring in range(height):
+        lo = start[ring * width]
+        m = start[(ring + 1) * width] - lo
+        if m == 0:
+            continue
+        back_state = np.empty((m, num_states), np.int8)
+        back_option = np.empty((m, num_states), np.int8)
+        cost[:] = np.inf
+        cost[0] = 0.0
+        prev_target = 0
+        for j in range(m):
+            idx = order[lo + j]
+            target = flat[idx] - ring * width
+            step = target - prev_target if j > 0 else num_states
+            shifted[:] = np.inf
+            for s in range(num_states):
+                ns = 0 if s == 0 else max(s - step, 0)
+                if cost[s] < shifted[ns]:
+                    shifted[ns] = cost[s]
+                    source[ns] = s
+            new_cost[:] = np.inf
+            drop_cost = 1000.0 - 0.5 * (1.0 - rng[idx] / far)
+            for s in range(num_states):
+                base = shifted[s]
+                if base == np.inf:
+                    continue
+                if base + drop_cost < new_cost[s]:
+                    new_cost[s] = base + drop_cost
+                    back_state[j, s] = source[s]
+                    back_option[j, s] = drop_option
+                last = target - max_shift - 1 + s
+                for o in range(2 * max_shift + 1):
+                    col = target - max_shift + o
+                    c = base + abs(o - max_shift)
+                    if col > last and col >= 0 and col < width and c < new_cost[o + 1]:
+                        new_cost[o + 1] = c
+                        back_state[j, o + 1] = source[s]
+                        back_option[j, o + 1] = o
+            cost[:] = new_cost
+            prev_target = target
+        s = np.argmin(cost)
+        for j in range(m - 1, -1, -1):
+            idx = order[lo + j]
+            o = back_option[j, s]
+            if o != drop_option:
+                out[idx] = flat[idx] - max_shift + o
+            s = back_state[j, s]
+    return out
+
+
+@numba.njit(**_NUMBA_OPTS)
+def _ring_kernel(xyz: np.ndarray, out: np.ndarray) -> None:
+    """Ring index per point: +1 each time the azimuth (in [0, 2 pi)) falls by more than pi."""
+    ring = 0
+    prev = np.float32(0.0)
+    two_pi = np.float32(2.0 * math.pi)
+    for i in range(xyz.shape[0]):
+        a = _atan2f(xyz[i, 1], xyz[i, 0])
+        a = a + two_pi if a < 0 else a
+        if i > 0 and a < prev - _PI32:
+            ring += 1
+        out[i] = ring
+        prev = a
+
+
+def _as_points(xyz: np.ndarray) -> np.ndarray:
+    """Validate (K, >=3) coordinates and return them as a C-contiguous float32 array (columns 0-2 used)."""
+    arr = np.ascontiguousarray(xyz, dtype=np.float32)
+    if arr.ndim != 2 or arr.shape[1] < 3:
+        raise InputError(f"points must have shape (K, 3) or (K, >3), got {arr.shape}")
+    return arr
+
+
+def ring_indices(xyz: np.ndarray) -> np.ndarray:
+    """Recover each point's laser ring from the KITTI scan order.
+
+    KITTI stores a Velodyne scan ring by ring, each ring sweeping azimuth upwards through [0, 2 pi); a new
+    ring starts where the azimuth wraps around (drops by more than pi).
+
+    Args:
+        xyz: (K, >=3) points in scan order (metres).
+    Returns:
+        (K,) int32 ring index, 0 for the first ring (top laser on the HDL-64E).
+    """
+    pts = _as_points(xyz)
+    out = np.empty(pts.shape[0], dtype=np.int32)
+    _ring_kernel(pts, out)
+    return out
+
+
+def pixel_indices(
+    xyz: np.ndarray, spec: RangeMapSpec, rings: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-point pixel of the projection.
+
+    Returns:
+        flat (K,) int64 pixel index row * W + col, or H * W for a point that falls outside the grid
+        (outside the FOV, ring >= H, zero or non-finite range); range (K,) float32 metres.
+    """
+    pts = _as_points(xyz)
+    n = pts.shape[0]
+    use_rings = spec.mode == "ring"
+    if use_rings:
+        rings = ring_indices(pts) if rings is None else np.ascontiguousarray(rings, dtype=np.int64)
+        if rings.shape != (n,):
+            raise InputError(f"rings must have shape ({n},), got {rings.shape}")
+    else:
+        rings = np.zeros(0, dtype=np.int64)
+    rows_per_rad = spec.height / math.radians(spec.elev_max_deg - spec.elev_min_deg)
+    flat = np.empty(n, dtype=np.int64)
+    rng = np.empty(n, dtype=np.float32)
+    _pixels_kernel(
+        pts, rings, use_rings, spec.height, spec.width, math.radians(spec.elev_max_deg), rows_per_rad, flat, rng
+    )
+    if spec.ring_max_shift:
+        flat = _ring_assign(flat, rng, spec.height, spec.width, spec.ring_max_shift)
+    return flat, rng
+
+
+def project(
+    xyz: np.ndarray, spec: RangeMapSpec, rings: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Project a scan onto a range map; the farthest point wins each pixel.
+
+    Args:
+        xyz: (K, >=3) points in the sensor frame (metres); extra columns (intensity) are ignored.
+        spec: the range-map geometry.
+        rings: ring mode only: (K,) laser ring per point; None recovers it with `ring_indices` (KITTI order).
+    Returns:
+        range (H, W) float32 metres (0 = empty) and mask (H, W) bool (True = a point landed there).
+    """
+    flat, rng = pixel_indices(xyz, spec, rings)
+    image = np.empty(spec.height * spec.width + 1, dtype=np.float32)
+    _scatter_max(flat, rng, image)
+    range_map = image[:-1].reshape(spec.height, spec.width)
+    return range_map, range_map > 0
+
+
+def keep_fraction(xyz: np.ndarray, spec: RangeMapSpec, rings: np.ndarray | None = None) -> float:
+    """Fraction of the K points that survive projection as distinct pixels: occupied pixels / K."""
+    num_points = _as_points(xyz).shape[0]
+    if num_points == 0:
+        return 0.0
+    _, mask = project(xyz, spec, rings)
+    return float(mask.sum()) / num_points
+
+
+@lru_cache(maxsize=32)
+def _direction_table(spec: RangeMapSpec) -> np.ndarray:
+    """(H, W, 3) float32 unit ray of every pixel centre (read-only, cached per spec)."""
+    elev = spec.row_elevations()[:, None]
+    azim = spec.col_azimuths()[None, :]
+    dirs = np.stack(
+        [np.cos(elev) * np.cos(azim), np.cos(elev) * np.sin(azim), np.sin(elev) * np.ones_like(azim)], axis=-1
+    ).astype(np.float32)
+    dirs.setflags(write=False)
+    return dirs
+
+
+def direction_table(spec: RangeMapSpec) -> np.ndarray:
+    """(H, W, 3) float32 unit vector of each pixel's ray (row elevation, column-centre azimuth)."""
+    return _direction_table(spec)
+
+
+def unproject(range_map: np.ndarray, mask: np.ndarray | None, spec: RangeMapSpec) -> np.ndarray:
+    """Range map -> points: each masked pixel becomes range * (its ray direction).
+
+    Args:
+        range_map: (H, W) metres. mask: (H, W) bool, or None for `range_map > 0`.
+    Returns:
+        (P, 3) float32 points (sensor frame, metres), P = number of masked pixels, in row-major pixel order.
+    """
+    range_map = np.asarray(range_map, dtype=np.float32)
+    expected = (spec.height, spec.width)
+    if range_map.shape != expected:
+        raise InputError(f"range map has shape {range_map.shape}, spec {spec.name!r} expects {expected}")
+    mask = range_map > 0 if mask is None else np.asarray(mask, dtype=bool)
+    if mask.shape != expected:
+        raise InputError(f"mask has shape {mask.shape}, spec {spec.name!r} expects {expected}")
+    return direction_table(spec)[mask] * range_map[mask][:, None]
+
+
+def unproject_torch(range_map: torch.Tensor, spec: RangeMapSpec) -> torch.Tensor:
+    """Differentiable inverse for batches: (B, H, W) range tensor -> (B, H, W, 3) points (same dtype/device).
+
+    Every pixel is converted (empty ones give the origin); apply the mask downstream.
+    """
+    import torch
+
+    if tuple(range_map.shape[-2:]) != (spec.height, spec.width):
+        raise InputError(
+            f"range tensor has shape {tuple(range_map.shape)}, spec {spec.name!r} expects (B, {spec.height}, {spec.width})"
+        )
+    dirs = torch.from_numpy(np.array(direction_table(spec))).to(device=range_map.device, dtype=range_map.dtype)
+    return range_map.unsqueeze(-1) * dirs
+
+
+def estimate_row_elevations(scans: list[np.ndarray], num_rows: int) -> np.ndarray:
+    """Median elevation (degrees) of each ring over KITTI-ordered scans; rings from `ring_indices`.
+
+    Args:
+        scans: list of (K_i, >=3) point arrays in scan order. num_rows: number of rings H.
+    Returns:
+        (H,) float64 degrees, NaN for a ring with no points.
+    """
+    per_ring: list[list[np.ndarray]] = [[] for _ in range(num_rows)]
+    for scan in scans:
+        pts = _as_points(scan).astype(np.float64)
+        rng = np.linalg.norm(pts[:, :3], axis=1)
+        valid = rng > 0
+        elev = np.degrees(np.arcsin(pts[valid, 2] / rng[valid]))
+        rings = ring_indices(scan)[valid]
+        for row in range(num_rows):
+            per_ring[row].append(elev[rings == row])
+    return np.array(
+        [np.median(np.concatenate(parts)) if sum(p.size for p in parts) else np.nan for parts in per_ring]
+    )

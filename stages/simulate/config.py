@@ -1,0 +1,161 @@
+"""Typed configuration of the simulator: sensor profiles, street scenes, traffic and dataset presets.
+
+Everything a drive depends on is in `SimulateParams`; a drive is a pure function of those parameters and
+its drive number (its seed is derived from `seed` and the drive number, see `drive_seed`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydantic import Field
+
+from stages.core.config import StageParams, pick_preset
+
+
+class SensorProfile(StageParams):
+    """A spinning multi-beam LiDAR (Velodyne-like)."""
+
+    name: str
+    """Profile name: `tiny`, `hdl64` or `hdl32`."""
+    elevations_deg: tuple[float, ...]
+    """Laser elevation angles in degrees, ring 0 first (the top laser); strictly decreasing."""
+    azimuth_steps: int = Field(gt=0)
+    """Firings per laser per turn; ray c of a ring points at azimuth (c + 0.5) * 360 / azimuth_steps deg."""
+    rate_hz: float = Field(gt=0)
+    """Scans per second."""
+    max_range: float = Field(gt=0)
+    """Returns farther than this (metres) are lost."""
+    min_range: float = Field(default=0.9, ge=0)
+    """Returns nearer than this (metres) are lost (the sensor's blind zone)."""
+    range_noise_m: float = Field(default=0.02, ge=0)
+    """Standard deviation of the Gaussian range noise (metres)."""
+    dropout: float = Field(default=0.01, ge=0, lt=1)
+    """Probability that a return is lost at random."""
+    keyframe_interval: int = Field(default=1, gt=0)
+    """Every this many scans is a labelled keyframe (tracklet state 2); the others are interpolated (1)."""
+
+    @property
+    def num_lasers(self) -> int:
+        """Number of lasers (rings)."""
+        return len(self.elevations_deg)
+
+    @property
+    def period_s(self) -> float:
+        """Time between two scans (seconds)."""
+        return 1.0 / self.rate_hz
+
+
+def hdl64_elevations_deg() -> tuple[float, ...]:
+    """HDL-64E laser elevations (deg), top first: upper block +2 to -8.33 at 1/3 deg, lower to -24.8 at ~1/2 deg."""
+    upper = np.linspace(2.0, -8.33, 32)
+    lower = np.linspace(-8.83, -24.8, 32)
+    return tuple(float(round(e, 4)) for e in np.concatenate([upper, lower]))
+
+
+def uniform_elevations_deg(top: float, bottom: float, count: int) -> tuple[float, ...]:
+    """`count` evenly spaced laser elevations (deg) from `top` down to `bottom`."""
+    return tuple(float(round(e, 6)) for e in np.linspace(top, bottom, count))
+
+
+SENSOR_PROFILES: dict[str, SensorProfile] = {
+    "tiny": SensorProfile(
+        name="tiny", elevations_deg=uniform_elevations_deg(2.0, -24.8, 32), azimuth_steps=512,
+        rate_hz=10.0, max_range=80.0,
+    ),
+    "hdl64": SensorProfile(
+        name="hdl64", elevations_deg=hdl64_elevations_deg(), azimuth_steps=2000, rate_hz=10.0,
+        max_range=120.0,
+    ),
+    "hdl32": SensorProfile(
+        name="hdl32", elevations_deg=uniform_elevations_deg(10.67, -30.67, 32), azimuth_steps=1084,
+        rate_hz=20.0, max_range=70.0, keyframe_interval=10,
+    ),
+}
+
+
+class StreetParams(StageParams):
+    """Geometry of the street grid and density of its static furniture."""
+
+    block_size: float = Field(default=90.0, gt=40)
+    """Distance between neighbouring junctions (metres)."""
+    grid_half_size: int = Field(default=4, ge=1)
+    """Junctions span indices -grid_half_size..grid_half_size on both axes."""
+    lanes_per_direction: int = Field(default=2, ge=1)
+    lane_width: float = Field(default=3.5, gt=2.5)
+    parking_width: float = Field(default=2.4, gt=2.0)
+    """Parking strip between the outer lane and the curb (metres)."""
+    sidewalk_width: float = Field(default=4.0, gt=2.5)
+    curb_height: float = Field(default=0.15, ge=0)
+    """Height of the sidewalk above the road (metres)."""
+    building_height: tuple[float, float] = (4.0, 22.0)
+    """Range of building heights (metres)."""
+    wall_probability: float = Field(default=0.2, ge=0, le=1)
+    """Probability that a frontage lot holds a low wall instead of a building."""
+    furniture_spacing: tuple[float, float] = (8.0, 18.0)
+    """Range of the gap between two poles/trees along a curb (metres)."""
+    parking_probability: float = Field(default=0.45, ge=0, le=1)
+    """Probability that a parking slot holds a parked car."""
+
+
+class TrafficParams(StageParams):
+    """Moving cars, pedestrians and the ego car."""
+
+    moving_cars: int = Field(default=12, ge=0)
+    """Cars spawned on the lanes around the ego route (some may be removed to avoid collisions)."""
+    pedestrians: int = Field(default=10, ge=0)
+    ego_speed: tuple[float, float] = (7.0, 12.0)
+    """Range of the ego car's cruise speed (m/s)."""
+    car_speed: tuple[float, float] = (5.0, 13.0)
+    """Range of the other cars' cruise speeds (m/s)."""
+    pedestrian_speed: tuple[float, float] = (0.8, 1.6)
+    lane_change_probability: float = Field(default=0.3, ge=0, le=1)
+    """Probability per block that a car changes lane when it need not."""
+    spawn_radius: float = Field(default=120.0, gt=0)
+    """Cars and pedestrians start within this distance (metres) of the ego route."""
+
+
+class SimulateParams(StageParams):
+    """A dataset of simulated drives: one preset of sensor, streets, traffic and drive length."""
+
+    preset: str
+    """Name of the preset these parameters come from (recorded in the raw folder)."""
+    sensor: SensorProfile
+    streets: StreetParams = StreetParams()
+    traffic: TrafficParams = TrafficParams()
+    drives: int = Field(gt=0)
+    """Number of drives of the dataset (`spf2 simulate --drives K` adds more later)."""
+    frames_per_drive: int = Field(gt=1)
+    seed: int = 0
+    """Base seed; drive n uses a seed derived from (seed, n)."""
+    date: str = Field(default="2030_01_01", pattern=r"^\d{4}_\d{2}_\d{2}$")
+    """Recording date of the drives: the top folder name, as KITTI's `2011_09_26`."""
+    origin_latlon: tuple[float, float] = (49.011, 8.4165)
+    """Latitude/longitude (deg) of the simulator's world origin (Karlsruhe, where KITTI drove)."""
+
+
+PRESETS: dict[str, SimulateParams] = {
+    "tiny": SimulateParams(
+        preset="tiny", sensor=SENSOR_PROFILES["tiny"], drives=3, frames_per_drive=60,
+        streets=StreetParams(grid_half_size=2),
+        traffic=TrafficParams(moving_cars=8, pedestrians=6, spawn_radius=80.0),
+    ),
+    "kitti-like": SimulateParams(
+        preset="kitti-like", sensor=SENSOR_PROFILES["hdl64"], drives=20, frames_per_drive=300,
+        traffic=TrafficParams(moving_cars=24, pedestrians=16),
+    ),
+    "nuscenes-like": SimulateParams(
+        preset="nuscenes-like", sensor=SENSOR_PROFILES["hdl32"], drives=20, frames_per_drive=400,
+        traffic=TrafficParams(moving_cars=20, pedestrians=24),
+    ),
+}
+
+
+def preset_params(name: str, seed: int | None = None) -> SimulateParams:
+    """The parameters of preset `name` (InputError if unknown), with the base seed replaced when given."""
+    params = pick_preset(PRESETS, name, "simulate")
+    return params if seed is None else params.model_copy(update={"seed": seed})
+
+
+def drive_seed(base_seed: int, drive_number: int) -> np.random.SeedSequence:
+    """Seed sequence of drive `drive_number`: independent of how many drives are generated together."""
+    return np.random.SeedSequence([base_seed, drive_number])

@@ -1,0 +1,267 @@
+"""One simulated drive: the world (static streets + traffic), the ego sensor poses, the scans and the labels.
+
+`build_world` is deterministic in (params, drive number); `render_scan` and `drive_tracklets` turn it into
+what a Velodyne-equipped car would record. `simulate_drive` does all of it in memory.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from datetime import datetime, timedelta
+
+import numpy as np
+
+from stages.geometry.poses import (
+    imu_poses_to_velo,
+    latlon_to_mercator,
+    lat_to_scale,
+    mercator_to_latlon,
+    poses_to_oxts_fields,
+    rpy_to_rotation,
+)
+from stages.simulate.config import SensorProfile, SimulateParams, drive_seed
+from stages.simulate.kitti_format import Tracklet, imu_height, t_velo_imu
+from stages.simulate.raycast import GROUND_HIT, Primitives, cast_scan, cylinders, ray_directions
+from stages.simulate.roads import plan_route
+from stages.simulate.scene import StaticScene, build_static_scene, car_primitives
+from stages.simulate.traffic import SIM_STEP, Traffic, body_attitude, simulate_traffic
+
+GRAVITY = 9.81
+ORIGIN_ALTITUDE = 115.0
+"""Altitude (m) of the road at the world origin."""
+
+
+@dataclass(frozen=True)
+class World:
+    """Everything of one drive before sensing: frame times (F,) s, the static scene, the traffic (agent 0 =
+    ego) and the ego's IMU->world and Velodyne->world poses (F,4,4), roll and pitch (F,) radians."""
+
+    number: int
+    times: np.ndarray
+    static: StaticScene
+    traffic: Traffic
+    imu_poses: np.ndarray
+    velo_poses: np.ndarray
+    roll: np.ndarray
+    pitch: np.ndarray
+
+
+@dataclass(frozen=True)
+class LabelledObject:
+    """A car or pedestrian of the world at every frame: world box centres (F,3), yaws (F,) radians, size
+    (l, w, h) metres. `track_id` is its index in `labelled_objects`."""
+
+    track_id: int
+    category: str
+    size: np.ndarray
+    centers: np.ndarray
+    yaws: np.ndarray
+
+
+def build_world(params: SimulateParams, number: int) -> World:
+    """The streets, traffic and ego motion of drive `number` (deterministic in params.seed and number)."""
+    layout_seed, traffic_seed = drive_seed(params.seed, number).spawn(2)
+    layout_rng, traffic_rng = np.random.default_rng(layout_seed), np.random.default_rng(traffic_seed)
+    sensor, streets, traffic = params.sensor, params.streets, params.traffic
+    times = np.arange(params.frames_per_drive) * sensor.period_s
+    duration = float(times[-1])
+    direction = int(layout_rng.integers(4))
+    lane = int(layout_rng.integers(streets.lanes_per_direction))
+    ego_path = plan_route(streets, layout_rng, (0, 0), direction, 20.0, lane,
+                          traffic.ego_speed[1] * 1.1 * duration + 60.0, traffic.lane_change_probability)
+    static = build_static_scene(streets, layout_rng, ego_path.xy[::8], sensor.max_range + 10.0)
+    substeps = max(1, int(np.ceil(sensor.period_s / SIM_STEP - 1e-9)))
+    flow = simulate_traffic(streets, traffic, traffic_rng, ego_path, times, substeps, static.parked)
+    roll, pitch = body_attitude(flow.motion, sensor.period_s)
+    imu = np.tile(np.eye(4), (len(times), 1, 1))
+    imu[:, :3, :3] = rpy_to_rotation(roll, pitch, flow.motion.yaw[0])
+    imu[:, :2, 3] = flow.motion.xy[0]
+    imu[:, 2, 3] = imu_height()
+    velo = imu_poses_to_velo(imu, t_velo_imu())
+    return World(number=number, times=times, static=static, traffic=flow, imu_poses=imu, velo_poses=velo,
+                 roll=roll, pitch=pitch)
+
+
+def labelled_objects(world: World) -> list[LabelledObject]:
+    """Moving cars, pedestrians and parked cars of the world, with their world boxes at every frame."""
+    motion, frames = world.traffic.motion, len(world.times)
+    objects = []
+    for i, agent in enumerate(world.traffic.agents[1:], start=1):
+        centers = np.c_[motion.xy[i], np.full(frames, agent.base_z + agent.size[2] / 2)]
+        objects.append(LabelledObject(len(objects), agent.category, agent.size, centers, motion.yaw[i]))
+    for car in world.static.parked:
+        centers = np.tile([car.xy[0], car.xy[1], car.size[2] / 2], (frames, 1))
+        objects.append(LabelledObject(len(objects), "Car", car.size, centers, np.full(frames, car.yaw)))
+    return objects
+
+
+def dynamic_primitives(world: World, frame: int) -> tuple[Primitives, np.ndarray]:
+    """Surfaces of the moving agents (ego excluded) at a frame, and the agent index of each primitive."""
+    agents, motion = world.traffic.agents, world.traffic.motion
+    cars = [i for i, a in enumerate(agents) if a.category == "Car" and i > 0]
+    peds = [i for i, a in enumerate(agents) if a.category == "Pedestrian"]
+    parts, owners = [], []
+    if cars:
+        parts.append(car_primitives(motion.xy[cars, frame], motion.yaw[cars, frame],
+                                    np.array([agents[i].size for i in cars]),
+                                    np.array([agents[i].reflectivity for i in cars])))
+        owners += [cars, cars]  # body boxes, then cabin boxes
+    if peds:
+        base = np.array([agents[i].base_z for i in peds])
+        parts.append(cylinders(motion.xy[peds, frame], base, base + np.array([agents[i].size[2] for i in peds]),
+                               np.array([agents[i].size[0] / 2 for i in peds]),
+                               np.array([agents[i].reflectivity for i in peds])))
+        owners.append(peds)
+    if not parts:
+        return Primitives(np.zeros(0, np.int8), np.zeros((0, 7)), np.zeros(0, np.float32)), np.zeros(0, int)
+    return Primitives.concat(parts), np.concatenate([np.asarray(o) for o in owners])
+
+
+def scene_primitives(world: World, frame: int) -> tuple[Primitives, np.ndarray]:
+    """All surfaces at a frame (static first, then moving) and, per primitive, the index of the labelled
+    object it belongs to (-1 for buildings, sidewalks, furniture)."""
+    static = world.static.primitives
+    moving, owners = dynamic_primitives(world, frame)
+    owner = np.full(len(static), -1, dtype=np.int64)
+    n_parked = len(world.static.parked)
+    n_moving_labels = len(world.traffic.agents) - 1
+    if n_parked:
+        # the parked cars' body and cabin boxes are the last 2 * n_parked static primitives
+        parked_ids = n_moving_labels + np.arange(n_parked)
+        owner[len(static) - 2 * n_parked:] = np.concatenate([parked_ids, parked_ids])
+    prims = Primitives.concat([static, moving])
+    return prims, np.concatenate([owner, owners - 1])
+
+
+def render_scan(world: World, frame: int, sensor: SensorProfile, rng: np.random.Generator,
+                dirs: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Scan of a frame in the Velodyne frame, stored ring by ring as a Velodyne does.
+
+    Returns points (N,4) float32 x y z intensity (ring 0 = top laser first, each ring in increasing
+    azimuth from +x), the labelled-object id of each point (N,) (-1 for the rest) and, per labelled
+    object, the fraction of its rays blocked by nearer surfaces (NaN where no ray meets it).
+    """
+    prims, owner = scene_primitives(world, frame)
+    dirs = ray_directions(sensor.elevations_deg, sensor.azimuth_steps) if dirs is None else dirs
+    ranges, hit, touched = cast_scan(prims, world.velo_poses[frame], dirs, np.array(sensor.elevations_deg),
+                                     sensor.max_range)
+    measured = ranges + rng.normal(0.0, sensor.range_noise_m, ranges.shape) if sensor.range_noise_m else ranges
+    keep = (np.isfinite(ranges) & (measured <= sensor.max_range) & (measured >= sensor.min_range)
+            & (rng.random(ranges.shape) >= sensor.dropout))
+    refl = np.where(hit == GROUND_HIT, prims.ground_reflectivity,
+                    prims.reflectivity[np.clip(hit, 0, None)]).astype(np.float64)
+    intensity = np.clip(refl * (1.0 - 0.35 * measured / sensor.max_range) + rng.normal(0.0, 0.02, ranges.shape),
+                        0.0, 0.99)
+    xyz = dirs[keep] * measured[keep][:, None]
+    points = np.c_[xyz, np.round(intensity[keep], 2)].astype(np.float32)
+    hit_kept = hit[keep]
+    point_owner = np.where(hit_kept >= 0, owner[np.clip(hit_kept, 0, None)], -1)
+    n_objects = len(world.traffic.agents) - 1 + len(world.static.parked)
+    met = np.bincount(owner[owner >= 0], weights=touched[owner >= 0], minlength=n_objects)
+    hit_owner = owner[hit[hit >= 0]]
+    nearest = np.bincount(hit_owner[hit_owner >= 0], minlength=n_objects)
+    blocked = np.where(met > 0, 1.0 - nearest / np.maximum(met, 1), np.nan)
+    return points, point_owner, blocked
+
+
+def _occlusion_level(fraction: np.ndarray) -> np.ndarray:
+    """KITTI occlusion levels from blocked-ray fractions: 0 < 0.1, 1 < 0.5, 2 otherwise, 3 unknown (NaN)."""
+    level = np.where(fraction < 0.1, 0, np.where(fraction < 0.5, 1, 2))
+    return np.where(np.isnan(fraction), 3, level)
+
+
+def _truncation(center_velo: np.ndarray) -> np.ndarray:
+    """Camera-0 truncation state of box centres (n,3) in the Velodyne frame: 0 in image, 2 out, 99 behind."""
+    bearing = np.abs(np.arctan2(center_velo[:, 1], center_velo[:, 0]))
+    return np.where(center_velo[:, 0] <= 0.0, 99, np.where(bearing < np.deg2rad(40.0), 0, 2))
+
+
+def drive_tracklets(world: World, sensor: SensorProfile, blocked: np.ndarray) -> list[Tracklet]:
+    """KITTI tracklets of every labelled object whose centre comes within the sensor's range.
+
+    A tracklet spans the first to the last frame in range; boxes are in each frame's Velodyne frame with the
+    translation at the box bottom (KITTI convention). `blocked` (F, objects) are occluded ray fractions.
+    """
+    tracklets = []
+    inv = np.linalg.inv(world.velo_poses)
+    for obj in labelled_objects(world):
+        local = np.einsum("fij,fj->fi", inv[:, :3, :3], obj.centers) + inv[:, :3, 3]
+        in_range = np.flatnonzero(np.hypot(local[:, 0], local[:, 1]) <= sensor.max_range)
+        if len(in_range) == 0:
+            continue
+        f0, f1 = int(in_range[0]), int(in_range[-1]) + 1
+        heading = np.c_[np.cos(obj.yaws), np.sin(obj.yaws), np.zeros(len(obj.yaws))]
+        heading_local = np.einsum("fij,fj->fi", inv[:, :3, :3], heading)
+        yaw_local = np.arctan2(heading_local[:, 1], heading_local[:, 0])
+        bottom = local.copy()
+        bottom[:, 2] -= obj.size[2] / 2
+        frames = np.arange(f0, f1)
+        fraction = blocked[f0:f1, obj.track_id]
+        tracklets.append(Tracklet(
+            category=obj.category, size=obj.size, first_frame=f0, translation=bottom[f0:f1],
+            rotation=np.c_[np.zeros((f1 - f0, 2)), yaw_local[f0:f1]],
+            state=np.where(frames % sensor.keyframe_interval == 0, 2, 1),
+            occlusion=_occlusion_level(fraction), occlusion_fraction=np.nan_to_num(fraction, nan=-1.0),
+            truncation=_truncation(local[f0:f1]),
+        ))
+    return tracklets
+
+
+def oxts_packets(world: World, params: SimulateParams) -> np.ndarray:
+    """The 30 oxts fields (F,30) of the ego IMU: geodetic pose under the devkit's Mercator convention,
+    velocities, specific forces (gravity included), angular rates, accuracies and GPS status."""
+    motion = world.traffic.motion
+    lat_o, lon_o = params.origin_latlon
+    scale = float(lat_to_scale(lat_o))
+    mx_o, my_o = latlon_to_mercator(lat_o, lon_o, scale)
+    p0 = world.imu_poses[0, :3, 3]
+    lat0, lon0 = mercator_to_latlon(mx_o + p0[0], my_o + p0[1], scale)
+    pose_fields = poses_to_oxts_fields(world.imu_poses, float(lat0), float(lon0), ORIGIN_ALTITUDE + p0[2])
+    dt = params.sensor.period_s
+    v, yaw, rate, acc = motion.v[0], motion.yaw[0], motion.yaw_rate[0], motion.accel[0]
+    lateral = v * rate
+    world_acc = np.c_[acc * np.cos(yaw) - lateral * np.sin(yaw), acc * np.sin(yaw) + lateral * np.cos(yaw),
+                      np.full(len(v), GRAVITY)]
+    body_acc = np.einsum("fji,fj->fi", world.imu_poses[:, :3, :3], world_acc)
+    roll_rate, pitch_rate = np.gradient(world.roll, dt), np.gradient(world.pitch, dt)
+    n = len(v)
+    fields = np.c_[
+        pose_fields,
+        v * np.sin(yaw), v * np.cos(yaw), v, np.zeros(n), np.zeros(n),
+        body_acc, acc, lateral, np.full(n, GRAVITY),
+        roll_rate, pitch_rate, rate, roll_rate, pitch_rate, rate,
+        np.full(n, 0.05), np.full(n, 0.02), np.full(n, 4), np.full(n, 10), np.full(n, 6), np.full(n, 6), np.full(n, 6),
+    ]
+    return fields
+
+
+def drive_start_time(params: SimulateParams, number: int) -> datetime:
+    """Recording start of drive `number`: 10:00 on the dataset date plus 10 minutes per drive number."""
+    return datetime.strptime(params.date, "%Y_%m_%d") + timedelta(hours=10, minutes=10 * number)
+
+
+@dataclass(frozen=True)
+class Drive:
+    """A simulated drive in memory: the world, its scans (F x (N,4) float32), oxts (F,30), tracklets."""
+
+    world: World
+    scans: list[np.ndarray]
+    oxts: np.ndarray
+    tracklets: list[Tracklet]
+    start: datetime
+
+
+def simulate_drive(params: SimulateParams, number: int) -> Drive:
+    """Simulate drive `number` of a dataset: world, scans, oxts and tracklets (deterministic)."""
+    world = build_world(params, number)
+    sensor = params.sensor
+    noise_rng = np.random.default_rng(drive_seed(params.seed, number).spawn(3)[2])
+    dirs = ray_directions(sensor.elevations_deg, sensor.azimuth_steps)
+    scans, blocked = [], []
+    for frame in range(len(world.times)):
+        points, _, frac = render_scan(world, frame, sensor, noise_rng, dirs)
+        scans.append(points)
+        blocked.append(frac)
+    tracklets = drive_tracklets(world, sensor, np.array(blocked).reshape(len(world.times), -1))
+    return Drive(world=world, scans=scans, oxts=oxts_packets(world, params), tracklets=tracklets,
+                 start=drive_start_time(params, number))

@@ -1,0 +1,209 @@
+"""The street grid and lane paths through it.
+
+World frame: x east, y north, z up, metres. Junctions sit at (i, j) * block_size for |i|, |j| <= grid_half_size;
+every grid line is a two-way street, traffic keeps right. A car's route is a `Path`: the centre line of
+its lanes, with smooth (cosine) lane changes and circular turns at junctions, sampled every `SAMPLE_STEP`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from stages.simulate.config import StreetParams
+
+SAMPLE_STEP = 0.25
+"""Spacing of path samples (metres)."""
+
+HEADINGS = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+"""Unit vectors of the four street directions, index 0 = east, counter-clockwise."""
+
+RIGHT_TURN_RADIUS, LEFT_TURN_RADIUS = 6.0, 12.0
+LANE_CHANGE_LENGTH = 35.0
+MAX_LATERAL_ACCEL = 2.0
+"""Comfortable lateral acceleration (m/s^2) that limits speed in turns."""
+COMFORT_DECEL = 1.5
+
+
+def road_half_width(streets: StreetParams) -> float:
+    """Distance from a street's centre line to its curb (metres): lanes plus parking strip."""
+    return streets.lanes_per_direction * streets.lane_width + streets.parking_width
+
+
+def lane_offset(streets: StreetParams, lane: int) -> float:
+    """Distance of lane `lane` (0 = next to the centre line) right of the centre line (metres)."""
+    return (lane + 0.5) * streets.lane_width
+
+
+def right_normal(direction: np.ndarray) -> np.ndarray:
+    """Unit vector 90 degrees clockwise of `direction` (2,)."""
+    return np.array([direction[1], -direction[0]])
+
+
+@dataclass(frozen=True)
+class Path:
+    """A planar curve sampled by arc length: s (N,), xy (N,2), heading (N,) unwrapped radians, curvature (N,)."""
+
+    s: np.ndarray
+    xy: np.ndarray
+    heading: np.ndarray
+    curvature: np.ndarray
+
+    @staticmethod
+    def from_points(xy: np.ndarray) -> Path:
+        """Path through dense points (N,2) (consecutive duplicates removed)."""
+        keep = np.r_[True, np.linalg.norm(np.diff(xy, axis=0), axis=1) > 1e-6]
+        xy = xy[keep]
+        s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))]
+        d = np.gradient(xy, s, axis=0)
+        heading = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+        return Path(s=s, xy=xy, heading=heading, curvature=np.gradient(heading, s))
+
+    @property
+    def length(self) -> float:
+        return float(self.s[-1])
+
+    def at(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (...,2) and headings (...) at arc lengths s (clamped to the path)."""
+        s = np.asarray(s, dtype=np.float64)
+        x = np.interp(s, self.s, self.xy[:, 0])
+        y = np.interp(s, self.s, self.xy[:, 1])
+        return np.stack([x, y], axis=-1), np.interp(s, self.s, self.heading)
+
+    def speed_limit(self, cruise: float) -> np.ndarray:
+        """Highest speed (N,) at each sample: cruise, curvature-limited, braking comfortably into turns and
+        to a stop at the end of the path."""
+        v = np.minimum(cruise, np.sqrt(MAX_LATERAL_ACCEL / np.maximum(np.abs(self.curvature), 1e-6)))
+        v[-1] = 0.0
+        ds = np.diff(self.s)
+        for i in range(len(v) - 2, -1, -1):
+            v[i] = min(v[i], np.sqrt(v[i + 1] ** 2 + 2.0 * COMFORT_DECEL * ds[i]))
+        return v
+
+
+@dataclass(frozen=True)
+class Leg:
+    """A straight run along one street line: points origin + u * HEADINGS[direction] for u in [u0, u1], shifted
+    right of the line by the lane offset (offset0, then the targets of the lane changes)."""
+
+    origin: np.ndarray
+    direction: int
+    u0: float
+    u1: float
+    offset0: float
+    changes: tuple[tuple[float, float], ...]
+    """Lane changes as (u where it starts, new offset); each takes LANE_CHANGE_LENGTH metres."""
+
+    def sample(self) -> np.ndarray:
+        """Points (N,2) every SAMPLE_STEP from u0 to u1."""
+        u = np.linspace(self.u0, self.u1, max(2, int(np.ceil((self.u1 - self.u0) / SAMPLE_STEP)) + 1))
+        offset = np.full_like(u, self.offset0)
+        current = self.offset0
+        for u_start, target in self.changes:
+            w = np.clip((u - u_start) / LANE_CHANGE_LENGTH, 0.0, 1.0)
+            blend = 0.5 - 0.5 * np.cos(np.pi * w)
+            offset = np.where(u >= u_start, current + (target - current) * blend, offset)
+            current = target
+        e = HEADINGS[self.direction]
+        n = right_normal(e)
+        return self.origin + u[:, None] * e + offset[:, None] * n
+
+
+def turn_arc(node: np.ndarray, d_in: int, d_out: int, o_in: float, o_out: float) -> tuple[np.ndarray, float, float]:
+    """Circular arc (N,2) turning at junction `node` from direction d_in to d_out (one 90-degree step).
+
+    o_in/o_out are the lane offsets right of the street lines. Returns the arc points and the distances from
+    the node at which the incoming leg must end (negative: before the node) and the outgoing leg starts.
+    """
+    e1, e2 = HEADINGS[d_in], HEADINGS[d_out]
+    n1 = right_normal(e1)
+    right = np.allclose(e2, n1)
+    r = RIGHT_TURN_RADIUS if right else LEFT_TURN_RADIUS
+    along_in = -o_out if right else o_out
+    corner = node + along_in * e1 + o_in * n1
+    t1 = corner - r * e1
+    center = t1 + (r if right else -r) * n1
+    a0 = np.arctan2(t1[1] - center[1], t1[0] - center[0])
+    sweep = -np.pi / 2 if right else np.pi / 2
+    n = max(4, int(np.ceil(abs(sweep) * r / SAMPLE_STEP)))
+    a = a0 + np.linspace(0.0, sweep, n + 1)
+    arc = center + r * np.stack([np.cos(a), np.sin(a)], axis=1)
+    u_end = along_in - r
+    v_start = (o_in if right else -o_in) + r
+    return arc, u_end, v_start
+
+
+def node_position(streets: StreetParams, node: tuple[int, int]) -> np.ndarray:
+    """World (x, y) of junction (i, j)."""
+    return np.array(node, dtype=np.float64) * streets.block_size
+
+
+def next_node(node: tuple[int, int], direction: int) -> tuple[int, int]:
+    """The junction one block away from `node` in `direction`."""
+    step = HEADINGS[direction].astype(int)
+    return node[0] + int(step[0]), node[1] + int(step[1])
+
+
+def inside_grid(streets: StreetParams, node: tuple[int, int]) -> bool:
+    """Whether junction `node` exists."""
+    return max(abs(node[0]), abs(node[1])) <= streets.grid_half_size
+
+
+def plan_route(streets: StreetParams, rng: np.random.Generator, start: tuple[int, int], direction: int,
+               u_start: float, lane: int, length: float, lane_change_probability: float) -> Path:
+    """A random route of at least `length` metres from `u_start` metres past junction `start`.
+
+    At every junction the car goes straight (60%), turns left or right (20% each) while staying in the grid;
+    it changes to the outer lane before a right turn and the inner lane before a left turn, and otherwise
+    changes lane with `lane_change_probability` per block.
+    """
+    lanes = streets.lanes_per_direction
+    block = streets.block_size
+    pieces: list[np.ndarray] = []
+    node, d = start, direction
+    leg_origin, leg_u0, leg_dir = node_position(streets, node), u_start, d
+    offset, changes = lane_offset(streets, lane), []
+    block_u0 = u_start  # u (relative to leg origin) where free lane changes may start in this block
+    travelled, u_block_start = 0.0, 0.0
+    while True:
+        target = next_node(node, d)
+        choices = []
+        for turn, weight in ((0, 0.6), (1, 0.2), (-1, 0.2)):
+            d_new = (d + turn) % 4
+            if inside_grid(streets, next_node(target, d_new)):
+                choices.append((turn, weight))
+        turns, weights = zip(*choices)
+        turn = int(rng.choice(np.array(turns), p=np.array(weights) / sum(weights)))
+        u_node = u_block_start + block  # the target junction's u along the current leg
+        needed = lanes - 1 if turn == -1 else 0 if turn == 1 else None
+        current_lane = int(round(offset / streets.lane_width - 0.5))
+        if needed is None and lanes > 1 and rng.random() < lane_change_probability:
+            needed = 1 - current_lane if lanes == 2 else int(rng.integers(lanes))
+        change_room = (block_u0 + 15.0, u_node - 25.0 - LANE_CHANGE_LENGTH)
+        if needed is not None and needed != current_lane and change_room[1] > change_room[0]:
+            changes.append((float(rng.uniform(*change_room)), lane_offset(streets, needed)))
+            offset = lane_offset(streets, needed)
+        travelled = u_node - leg_u0 + sum(len(p) * SAMPLE_STEP for p in pieces)
+        if turn == 0:
+            node, u_block_start, block_u0 = target, u_node, u_node + 15.0
+            if travelled >= length:
+                leg_end = u_node
+                pieces.append(Leg(leg_origin, leg_dir, leg_u0, leg_end, lane_offset(streets, lane),
+                                  tuple(changes)).sample())
+                break
+            continue
+        d_new = (d + turn) % 4
+        node_xy = node_position(streets, target)
+        o_out = lane_offset(streets, lanes - 1 if turn == -1 else 0)
+        arc, u_end, v_start = turn_arc(node_xy, d, d_new, offset, o_out)
+        pieces.append(Leg(leg_origin, leg_dir, leg_u0, u_node + u_end, lane_offset(streets, lane),
+                          tuple(changes)).sample())
+        pieces.append(arc)
+        if travelled >= length:
+            break
+        node, d = target, d_new
+        leg_origin, leg_dir, leg_u0 = node_xy, d_new, v_start
+        lane = lanes - 1 if turn == -1 else 0
+        offset, changes, u_block_start, block_u0 = o_out, [], 0.0, v_start
+    return Path.from_points(np.concatenate(pieces))

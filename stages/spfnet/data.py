@@ -1,0 +1,196 @@
+"""Training data of SPFNet: sequences from `frames`/`points` artifacts, cut into M + N frame windows.
+
+A dataset artifact (stage ``dataset``) lists sequence artifacts in ``meta["sequences"]``; each has a
+``frames.parquet`` (range maps, masks, timestamps) and a ``points.parquet`` (the raw scans, the
+ground truth of the Chamfer loss). Windows never cross a sequence boundary or a timestamp gap
+(`stages.core.windows`), and the train/validation split is by sequence.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pyarrow as pa
+
+from schemas.tables import frames_arrays, range_spec_json
+from stages.core.errors import InputError
+from stages.core.store import Artifact, ArtifactStore
+from stages.core.windows import Window, find_windows
+from stages.spfnet.config import ModelConfig, WindowConfig
+
+
+@dataclass(frozen=True)
+class SequenceArrays:
+    """One sequence in memory, rows sorted by frame.
+
+    frames (F,) int, timestamps (F,) s, ranges (F, H, W) float32 metres (0 = empty), masks (F, H, W)
+    bool, point_xyz (P, 3) float32 metres (sensor frame), point_offsets (F + 1,): the points of row i
+    are point_xyz[point_offsets[i]:point_offsets[i + 1]].
+    """
+
+    name: str
+    frames: np.ndarray
+    timestamps: np.ndarray
+    ranges: np.ndarray
+    masks: np.ndarray
+    point_xyz: np.ndarray
+    point_offsets: np.ndarray
+
+    def points(self, row: int) -> np.ndarray:
+        """The raw scan of row `row`, (K, 3) float32 metres."""
+        return self.point_xyz[self.point_offsets[row] : self.point_offsets[row + 1]]
+
+
+def _point_offsets(source: str, frames: np.ndarray, point_frames: np.ndarray) -> np.ndarray:
+    """(F + 1,) offsets of each frame's points in a points table sorted by frame."""
+    if len(point_frames) > 1 and np.any(np.diff(point_frames) < 0):
+        raise InputError(f"{source}: points table is not sorted by frame")
+    starts = np.searchsorted(point_frames, frames, side="left")
+    ends = np.searchsorted(point_frames, frames, side="right")
+    if np.any(starts[1:] != ends[:-1]) or starts[0] != 0 or ends[-1] != len(point_frames):
+        raise InputError(f"{source}: points table has frames that the frames table does not list")
+    return np.concatenate([starts[:1], ends]).astype(np.int64)
+
+
+def sequence_arrays(name: str, frames_table: pa.Table, points_table: pa.Table) -> SequenceArrays:
+    """Decode one sequence's frames and points tables (see `SequenceArrays`)."""
+    arrays = frames_arrays(frames_table)
+    order = np.argsort(arrays["frame"], kind="stable")
+    frames = arrays["frame"][order].astype(np.int64)
+    if len(frames) and np.any(np.diff(frames) == 0):
+        raise InputError(f"sequence {name}: frames table lists a frame twice")
+    point_frames = points_table.column("frame").to_numpy().astype(np.int64)
+    xyz = np.stack([points_table.column(c).to_numpy() for c in ("x", "y", "z")], axis=1).astype(np.float32)
+    return SequenceArrays(
+        name=name,
+        frames=frames,
+        timestamps=arrays["timestamp"][order],
+        ranges=np.ascontiguousarray(arrays["range"][order], dtype=np.float32),
+        masks=np.ascontiguousarray(arrays["mask"][order]),
+        point_xyz=xyz,
+        point_offsets=_point_offsets(f"sequence {name} points.parquet", frames, point_frames),
+    )
+
+
+def load_sequence(artifact: Artifact) -> tuple[str, SequenceArrays]:
+    """(range spec JSON, arrays) of one ingested sequence artifact."""
+    frames = artifact.read_table("frames.parquet")
+    points = artifact.read_table("points.parquet", columns=["frame", "x", "y", "z"])
+    if frames.num_rows == 0:
+        raise InputError(f"sequence artifact {artifact.version}: frames.parquet has no rows")
+    name = frames.column("sequence")[0].as_py()
+    return range_spec_json(frames.schema), sequence_arrays(name, frames, points)
+
+
+def load_dataset(store: ArtifactStore, dataset_version: str) -> tuple[str, list[SequenceArrays]]:
+    """(range spec JSON, sequences) of a dataset artifact; all sequences must share one spec."""
+    dataset = store.get(dataset_version)
+    versions = dataset.meta.get("sequences")
+    if dataset.stage != "dataset" or not versions:
+        raise InputError(f"{dataset_version} is a {dataset.stage!r} artifact without sequences, not a dataset")
+    loaded = [load_sequence(store.get(version)) for version in versions]
+    specs = {spec for spec, _ in loaded}
+    if len(specs) != 1:
+        raise InputError(f"dataset {dataset_version}: its sequences use {len(specs)} different range-map specs")
+    return specs.pop(), [arrays for _, arrays in loaded]
+
+
+def check_spec_matches(spec_json: str, cfg: ModelConfig) -> None:
+    """InputError when the dataset's range maps are not the model's H x W."""
+    import json
+
+    spec = json.loads(spec_json)
+    if (int(spec["height"]), int(spec["width"])) != (cfg.height, cfg.width):
+        raise InputError(
+            f"the dataset's range maps are {spec['height']} x {spec['width']} but the model expects "
+            f"{cfg.height} x {cfg.width}; ingest with a range-map preset of that size or pick another preset"
+        )
+
+
+def split_by_sequence(names: Sequence[str], val_fraction: float, seed: int) -> tuple[list[str], list[str]]:
+    """(train, validation) sequence names: the ceil(fraction * n) names first in a seeded hash order."""
+    if len(set(names)) < 2:
+        raise InputError(f"a train/validation split by sequence needs at least 2 sequences, got {len(set(names))}")
+    ranked = sorted(set(names), key=lambda n: hashlib.sha256(f"{seed}:{n}".encode()).hexdigest())
+    count = min(len(ranked) - 1, max(1, math.ceil(val_fraction * len(ranked))))
+    return sorted(ranked[count:]), sorted(ranked[:count])
+
+
+@dataclass(frozen=True)
+class Batch:
+    """A batch of B windows as numpy arrays.
+
+    past_range (B, M, H, W) m; future_range (B, N, H, W) m; future_mask (B, N, H, W) bool;
+    future_points: B * N raw scans (T, 3), window-major; last_points: B raw scans (the last past frame);
+    past_points (B, M, K, 3) m and past_valid (B, M, K) bool: the past scans padded (point model only).
+    """
+
+    past_range: np.ndarray
+    future_range: np.ndarray
+    future_mask: np.ndarray
+    future_points: list[np.ndarray]
+    last_points: list[np.ndarray]
+    past_points: np.ndarray | None
+    past_valid: np.ndarray | None
+
+
+def subsample_evenly(points: np.ndarray, limit: int) -> np.ndarray:
+    """At most `limit` points of (K, 3), evenly spaced in scan order (deterministic)."""
+    if len(points) <= limit:
+        return points
+    return points[np.linspace(0, len(points) - 1, limit).round().astype(np.int64)]
+
+
+def _pad_clouds(clouds: list[np.ndarray], limit: int) -> tuple[np.ndarray, np.ndarray]:
+    """Subsample each cloud to <= limit points and pad: (C, K, 3) float32 and valid (C, K) bool."""
+    clouds = [subsample_evenly(c, limit) for c in clouds]
+    width = max(1, max(len(c) for c in clouds))
+    padded = np.zeros((len(clouds), width, 3), np.float32)
+    valid = np.zeros((len(clouds), width), bool)
+    for i, cloud in enumerate(clouds):
+        padded[i, : len(cloud)] = cloud
+        valid[i, : len(cloud)] = True
+    return padded, valid
+
+
+class WindowSet:
+    """All windows of some sequences, and batches of them."""
+
+    def __init__(self, sequences: Sequence[SequenceArrays], window: WindowConfig, stride: int) -> None:
+        self.sequences = {s.name: s for s in sequences}
+        self.windows: list[Window] = [
+            w
+            for s in sequences
+            for w in find_windows(
+                s.name, s.frames, s.timestamps, window.past, window.future, stride, window.max_gap_factor
+            )
+        ]
+
+    def __len__(self) -> int:
+        return len(self.windows)
+
+    def batch(self, indices: Sequence[int], cfg: ModelConfig) -> Batch:
+        """The windows `indices` as a `Batch` (past point clouds only for the point model)."""
+        windows = [self.windows[i] for i in indices]
+        seqs = [self.sequences[w.sequence] for w in windows]
+        past = [list(w.past_rows) for w in windows]
+        future = [list(w.future_rows) for w in windows]
+        past_points = past_valid = None
+        if cfg.kind == "point":
+            clouds = [s.points(r) for s, rows in zip(seqs, past, strict=True) for r in rows]
+            padded, valid = _pad_clouds(clouds, cfg.max_input_points)
+            past_points = padded.reshape(len(windows), len(past[0]), -1, 3)
+            past_valid = valid.reshape(len(windows), len(past[0]), -1)
+        return Batch(
+            past_range=np.stack([s.ranges[rows] for s, rows in zip(seqs, past, strict=True)]),
+            future_range=np.stack([s.ranges[rows] for s, rows in zip(seqs, future, strict=True)]),
+            future_mask=np.stack([s.masks[rows] for s, rows in zip(seqs, future, strict=True)]),
+            future_points=[s.points(r) for s, rows in zip(seqs, future, strict=True) for r in rows],
+            last_points=[s.points(w.origin_row) for s, w in zip(seqs, windows, strict=True)],
+            past_points=past_points,
+            past_valid=past_valid,
+        )

@@ -1,0 +1,115 @@
+"""Process-group plumbing for training under torchrun (gloo on CPU, NCCL on GPU).
+
+Batch norm must see the statistics of the whole global batch for N processes to compute what one
+process computes on the same batch; torch's SyncBatchNorm runs only on GPU, so `SyncedBatchNorm2d`
+does the same with a differentiable all-reduce that works on every backend.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+import torch.distributed as dist
+import torch.distributed.nn.functional as dist_nn
+from torch import nn
+
+
+@dataclass(frozen=True)
+class ProcessContext:
+    """Where this process sits: global rank, world size, local rank on its node, torch device."""
+
+    rank: int
+    world: int
+    local_rank: int
+    device: torch.device
+
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+
+def init_process(prefer_cuda: bool = True) -> ProcessContext:
+    """Join the torchrun process group when WORLD_SIZE > 1 (env://), pick the device of this process."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    local_rank = int(os.environ.get("LOCAL_RANK", "0"))
+    use_cuda = prefer_cuda and torch.cuda.is_available()
+    device = torch.device(f"cuda:{local_rank}" if use_cuda else "cpu")
+    if use_cuda:
+        torch.cuda.set_device(device)
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group(backend="nccl" if use_cuda else "gloo")
+    return ProcessContext(rank, world, local_rank, device)
+
+
+def is_distributed() -> bool:
+    return dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1
+
+
+def broadcast_object(obj: Any, ctx: ProcessContext) -> Any:
+    """Rank 0's `obj` on every rank."""
+    if ctx.world == 1:
+        return obj
+    box = [obj]
+    dist.broadcast_object_list(box, src=0)
+    return box[0]
+
+
+def gather_objects(obj: Any, ctx: ProcessContext) -> list[Any] | None:
+    """Every rank's `obj`, as a list on rank 0 (None elsewhere)."""
+    if ctx.world == 1:
+        return [obj]
+    out: list[Any] | None = [None] * ctx.world if ctx.is_main else None
+    dist.gather_object(obj, out, dst=0)
+    return out
+
+
+def all_reduce_sum(tensor: torch.Tensor) -> torch.Tensor:
+    """Sum of `tensor` over all ranks (returned, in place when distributed)."""
+    if is_distributed():
+        dist.all_reduce(tensor)
+    return tensor
+
+
+class SyncedBatchNorm2d(nn.BatchNorm2d):
+    """BatchNorm2d whose training statistics cover the whole global batch across processes.
+
+    Identical to nn.BatchNorm2d (and falls back to it) when not distributed or in eval mode. The
+    all-reduce is differentiable, so gradients through the statistics reach every process.
+    """
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not (self.training and is_distributed()):
+            return super().forward(x)
+        channels = x.shape[1]
+        xf = x.float()
+        local = torch.cat(
+            [xf.sum((0, 2, 3)), xf.square().sum((0, 2, 3)), xf.new_full((1,), xf.numel() / channels)]
+        )
+        total = dist_nn.all_reduce(local)
+        count = total[-1]
+        mean = total[:channels] / count
+        var = total[channels : 2 * channels] / count - mean.square()
+        with torch.no_grad():
+            self.num_batches_tracked.add_(1)
+            unbiased = var * count / (count - 1).clamp(min=1)
+            self.running_mean.mul_(1 - self.momentum).add_(self.momentum * mean)
+            self.running_var.mul_(1 - self.momentum).add_(self.momentum * unbiased)
+        scale = self.weight * torch.rsqrt(var + self.eps)
+        out = (xf - mean[None, :, None, None]) * scale[None, :, None, None] + self.bias[None, :, None, None]
+        return out.to(x.dtype)
+
+
+def synced_batchnorm(module: nn.Module) -> nn.Module:
+    """`module` with every nn.BatchNorm2d replaced by a SyncedBatchNorm2d holding the same state."""
+    for name, child in module.named_children():
+        if type(child) is nn.BatchNorm2d:
+            synced = SyncedBatchNorm2d(child.num_features, child.eps, child.momentum, child.affine)
+            synced.load_state_dict(child.state_dict())
+            setattr(module, name, synced.to(child.weight.device))
+        else:
+            synced_batchnorm(child)
+    return module

@@ -1,0 +1,178 @@
+"""The forecast stage: a trained SPFNet over every window of a dataset -> a ``forecasts`` artifact.
+
+    dataset artifact + model artifact --(shards of windows, one Dask task each)--> batched torch
+    inference (GPU when there is one) --> N future range maps + masks per window --> forecasts shards
+
+The range model's prediction is its range map where sigmoid(mask logit) exceeds the training
+threshold (zero elsewhere); the point model's K x 3 points are projected to range maps with the
+dataset's spec, so both are scored by the same evaluator as the baselines. The dataset's range-map
+spec must be the one the model was trained on.
+"""
+
+from __future__ import annotations
+
+import json
+from functools import lru_cache
+from typing import Literal
+
+import numpy as np
+import pyarrow as pa
+import torch
+from pydantic import Field
+
+from schemas.forecasts import forecasts_table, shard_name
+from stages.core.compute import dask_client, torch_device
+from stages.core.config import StageParams
+from stages.core.errors import InputError
+from stages.core.shards import DatasetView, Shard, load_dataset, plan_shards, shard_frame_rows
+from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
+from stages.geometry.rangemap import RangeMapSpec, project
+from stages.spfnet.checkpoint import TrainedModel, load_trained_model
+from stages.spfnet.data import WindowSet, check_spec_matches, sequence_arrays
+from stages.spfnet.losses import mask_logit_threshold
+
+CODE_VERSION = "1"
+STAGE = "forecast"
+
+
+class ForecastParams(StageParams):
+    """Parameters of one forecast run (the window length M + N comes from the model)."""
+
+    stride: int = Field(1, ge=1)
+    """Frames between the origins of consecutive windows."""
+    shard_windows: int = Field(32, ge=1)
+    """Windows per Dask task and per output shard."""
+    batch_size: int = Field(16, ge=1)
+    """Windows per forward pass."""
+    label: str | None = None
+    """Method name in the report; default SPFNet-RM / SPFNet-Point by model kind."""
+    device: Literal["auto", "cpu", "cuda"] = Field(default="auto", exclude=True)
+    """Torch device; ``auto`` = cuda when available. Not part of the version."""
+    dask_address: str | None = Field(default=None, exclude=True)
+    """Scheduler address; None starts a LocalCluster. Not part of the version."""
+    workers: int = Field(default=1, ge=1, exclude=True)
+    """LocalCluster workers (each holds a copy of the model). Not part of the version."""
+    processes: bool = Field(default=True, exclude=True)
+    """LocalCluster worker processes (False: threads in this process, for in-memory stores)."""
+
+
+def method_label(trained: TrainedModel, params: ForecastParams) -> str:
+    """The report name of the forecasts."""
+    return params.label or ("SPFNet-RM" if trained.params.model.kind == "range" else "SPFNet-Point")
+
+
+def check_compatible(trained: TrainedModel, model_version: str, dataset: DatasetView) -> None:
+    """InputError when the model was trained on another range-map spec than the dataset's."""
+    spec = RangeMapSpec.model_validate_json(dataset.spec_json)
+    if trained.spec != spec:
+        raise InputError(
+            f"model {model_version} (preset {trained.params.preset!r}) was trained on range maps "
+            f"{trained.spec.name!r} {trained.spec.height}x{trained.spec.width}, but dataset "
+            f"{dataset.artifact.version} uses {spec.name!r} {spec.height}x{spec.width}"
+        )
+    check_spec_matches(dataset.spec_json, trained.params.model)
+    if trained.params.model.kind == "point" and spec.mode == "ring":
+        raise InputError(f"model {model_version}: point forecasts cannot be projected to ring-mode range maps")
+
+
+@lru_cache(maxsize=4)
+def _cached_model(store_uri: str, model_version: str, device: str) -> TrainedModel:
+    """The trained model, loaded once per worker process and device."""
+    return load_trained_model(ArtifactStore(store_uri).get(model_version), device)
+
+
+def predict(trained: TrainedModel, batch, future: int, device: str) -> tuple[np.ndarray, np.ndarray]:
+    """Future range maps (B, N, H, W) float32 metres and masks (B, N, H, W) bool of one Batch."""
+    cfg, spec = trained.params.model, trained.spec
+    with torch.no_grad():
+        if cfg.kind == "range":
+            past = torch.from_numpy(batch.past_range).to(device)
+            pred_range, logits = trained.model(past, future)
+            threshold = mask_logit_threshold(trained.params.optim.mask_threshold)
+            mask = (logits.float() > threshold) & (pred_range.float() > 0)
+            ranges = torch.where(mask, pred_range.float(), torch.zeros_like(pred_range.float()))
+            return ranges.cpu().numpy(), mask.cpu().numpy()
+        points = trained.model(
+            torch.from_numpy(batch.past_points).to(device), torch.from_numpy(batch.past_valid).to(device), future
+        ).float().cpu().numpy()
+    maps = [project(cloud, spec) for cloud in points.reshape(-1, points.shape[-2], 3)]
+    shape = (points.shape[0], future, spec.height, spec.width)
+    return np.stack([m[0] for m in maps]).reshape(shape), np.stack([m[1] for m in maps]).reshape(shape)
+
+
+def forecast_shard(
+    store: ArtifactStore, params: ForecastParams, model_version: str, spec_json: str, shard: Shard
+) -> pa.Table:
+    """Forecast every window of ``shard`` in batches: (windows x N) rows of the forecasts table."""
+    device = torch_device(params.device)
+    trained = _cached_model(store.uri, model_version, device)
+    window = trained.params.window.model_copy(update={"stride": params.stride})
+    sequence = store.get(shard.sequence_version)
+    frames_table = _frames_slice(sequence, shard)
+    lo, hi = frames_table.column("frame")[0].as_py(), frames_table.column("frame")[-1].as_py()
+    points_table = sequence.read_table(
+        "points.parquet", columns=["frame", "x", "y", "z"], filters=[("frame", ">=", lo), ("frame", "<=", hi)]
+    )
+    arrays = sequence_arrays(shard.windows[0].sequence, frames_table, points_table)
+    windows = WindowSet([arrays], window, params.stride)
+    if len(windows) != len(shard.windows):
+        raise RuntimeError(f"shard {shard.index}: {len(windows)} windows in its frames, planned {len(shard.windows)}")
+    future = window.future
+    ranges, masks = [], []
+    for start in range(0, len(windows), params.batch_size):
+        indices = list(range(start, min(start + params.batch_size, len(windows))))
+        r, m = predict(trained, windows.batch(indices, trained.params.model), future, device)
+        ranges.append(r)
+        masks.append(m)
+    origin_rows = np.array([w.origin_row for w in windows.windows])
+    future_rows = np.array([w.future_rows for w in windows.windows])  # (B, N)
+    return forecasts_table(
+        spec_json,
+        arrays.name,
+        np.repeat(arrays.frames[origin_rows], future),
+        np.tile(np.arange(1, future + 1), len(origin_rows)),
+        arrays.frames[future_rows].reshape(-1),
+        (arrays.timestamps[future_rows] - arrays.timestamps[origin_rows][:, None]).reshape(-1),
+        method_label(trained, params),
+        np.concatenate(ranges).reshape(-1, trained.spec.height, trained.spec.width),
+        np.concatenate(masks).reshape(-1, trained.spec.height, trained.spec.width),
+    )
+
+
+def _frames_slice(sequence: Artifact, shard: Shard) -> pa.Table:
+    """The frames rows (sorted by frame) that the shard's windows cover."""
+    first, last = shard_frame_rows(shard)
+    frames = np.sort(sequence.read_table("frames.parquet", columns=["frame"]).column("frame").to_numpy())
+    filters = [("frame", ">=", int(frames[first])), ("frame", "<=", int(frames[last]))]
+    return sequence.read_table("frames.parquet", filters=filters).sort_by("frame")
+
+
+def run_forecast(store: ArtifactStore, params: ForecastParams, model_version: str, dataset_version: str) -> Artifact:
+    """Forecast every window of a dataset with a trained SPFNet; one forecasts artifact."""
+    model_artifact = store.get(model_version)
+    dataset = load_dataset(store, dataset_version)
+    trained = load_trained_model(model_artifact, "cpu")
+    check_compatible(trained, model_artifact.version, dataset)
+    spec_json = trained.spec.model_dump_json()
+    window = trained.params.window
+
+    def build(writer: ArtifactWriter) -> None:
+        shards = plan_shards(dataset, window.past, window.future, params.stride, params.shard_windows,
+                             window.max_gap_factor)
+        with dask_client(params.dask_address, params.workers, params.processes) as client:
+            rows = write_shard_tables(
+                writer, client,
+                lambda shard: forecast_shard(store, params, model_artifact.version, spec_json, shard),
+                shards, shard_name, desc="forecast",
+            )
+        writer.set_meta("method", method_label(trained, params))
+        writer.set_meta("dataset", dataset.artifact.version)
+        writer.set_meta("model", model_artifact.version)
+        writer.set_meta("preset", trained.params.preset)
+        writer.set_meta("range_spec", json.loads(spec_json))
+        writer.set_meta("past", window.past)
+        writer.set_meta("future", window.future)
+        writer.set_meta("windows", sum(len(s.windows) for s in shards))
+        writer.set_meta("rows", rows)
+
+    return store.run_stage(STAGE, CODE_VERSION, params, [model_artifact.version, dataset.artifact.version], build)

@@ -1,0 +1,196 @@
+"""KITTI tracking files: calibration, detections (15 comma-separated columns), tracking results/labels.
+
+Camera boxes are KITTI's (h, w, l, x, y, z, ry): size, BOTTOM centre in the rectified camera frame
+(x right, y down, z forward), rotation about camera y. Our boxes are (x, y, z, l, w, h, yaw) in the
+Velodyne frame with z the box centre and yaw about +z. The conversion uses the sequence's calib:
+velo -> rectified camera = R_rect @ Tr_velo_cam.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from stages.core.errors import InputError
+from stages.geometry.boxes import wrap_angle
+
+DETECTION_COLUMNS = 15
+# numeric type codes used by published detection files (AB3DMOT's convention)
+TYPE_CODES = {1: "Pedestrian", 2: "Car", 3: "Cyclist"}
+
+
+@dataclass(frozen=True)
+class KittiCalib:
+    """velo_to_cam (4, 4): Velodyne -> rectified camera coordinates (metres)."""
+
+    velo_to_cam: np.ndarray
+
+    @property
+    def cam_to_velo(self) -> np.ndarray:
+        """(4, 4) rectified camera -> Velodyne."""
+        return np.linalg.inv(self.velo_to_cam)
+
+
+@dataclass(frozen=True)
+class KittiDetections:
+    """Detections of one sequence (N rows).
+
+    frames (N,) int64; types (N,) str; bbox2d (N, 4) x1 y1 x2 y2 pixels; scores (N,); camera_boxes
+    (N, 7) h w l x y z ry (camera frame); alpha (N,) observation angle.
+    """
+
+    frames: np.ndarray
+    types: np.ndarray
+    bbox2d: np.ndarray
+    scores: np.ndarray
+    camera_boxes: np.ndarray
+    alpha: np.ndarray
+
+
+def _floats(values: list[str], path: Path, line: int, what: str) -> np.ndarray:
+    """Parse strings as floats; InputError naming file and line otherwise."""
+    try:
+        out = np.array([float(v) for v in values])
+    except ValueError as err:
+        raise InputError(f"{path}:{line}: {what}: not a number ({err})") from None
+    if not np.isfinite(out).all():
+        raise InputError(f"{path}:{line}: {what}: NaN or infinite value")
+    return out
+
+
+def read_calib(path: str | Path) -> KittiCalib:
+    """Read a KITTI calib file (tracking: `R_rect`, `Tr_velo_cam`; object: `R0_rect:`, `Tr_velo_to_cam:`)."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: calibration file not found")
+    entries: dict[str, tuple[int, list[str]]] = {}
+    for num, raw in enumerate(path.read_text().splitlines(), start=1):
+        parts = raw.replace(":", " ", 1).split()
+        if parts:
+            entries[parts[0]] = (num, parts[1:])
+    rect = next((entries[k] for k in ("R_rect", "R0_rect") if k in entries), None)
+    velo = next((entries[k] for k in ("Tr_velo_cam", "Tr_velo_to_cam") if k in entries), None)
+    if rect is None or velo is None:
+        raise InputError(f"{path}: needs R_rect/R0_rect and Tr_velo_cam/Tr_velo_to_cam entries")
+    r = _floats(rect[1], path, rect[0], "R_rect")
+    t = _floats(velo[1], path, velo[0], "Tr_velo_cam")
+    if r.size != 9 or t.size != 12:
+        raise InputError(f"{path}: R_rect needs 9 values (got {r.size}), Tr_velo_cam 12 (got {t.size})")
+    rect4, velo4 = np.eye(4), np.eye(4)
+    rect4[:3, :3] = r.reshape(3, 3)
+    velo4[:3, :] = t.reshape(3, 4)
+    return KittiCalib(velo_to_cam=rect4 @ velo4)
+
+
+def _type_name(token: str) -> str:
+    """A detection's type column: a numeric code (1, 2, 3) or a KITTI class name."""
+    try:
+        return TYPE_CODES.get(int(float(token)), token)
+    except ValueError:
+        return token
+
+
+def read_detections(path: str | Path) -> KittiDetections:
+    """Read one sequence's detections: `frame, type, x1, y1, x2, y2, score, h, w, l, x, y, z, ry, alpha`."""
+    path = Path(path)
+    rows, types = [], []
+    for num, raw in enumerate(path.read_text().splitlines(), start=1):
+        if not raw.strip():
+            continue
+        parts = [p.strip() for p in raw.split(",")]
+        if len(parts) != DETECTION_COLUMNS:
+            raise InputError(
+                f"{path}:{num}: expected {DETECTION_COLUMNS} comma-separated values "
+                f"(frame, type, x1, y1, x2, y2, score, h, w, l, x, y, z, ry, alpha), got {len(parts)}"
+            )
+        vals = _floats([parts[0]] + parts[2:], path, num, "detection")
+        if vals[0] < 0 or vals[0] != int(vals[0]):
+            raise InputError(f"{path}:{num}: frame must be a non-negative integer, got {parts[0]}")
+        if (vals[6:9] <= 0).any():
+            raise InputError(f"{path}:{num}: box size h, w, l must be positive, got {parts[7:10]}")
+        rows.append(vals)
+        types.append(_type_name(parts[1]))
+    arr = np.array(rows).reshape(-1, DETECTION_COLUMNS - 1)
+    return KittiDetections(
+        frames=arr[:, 0].astype(np.int64),
+        types=np.array(types, dtype=object),
+        bbox2d=arr[:, 1:5],
+        scores=arr[:, 5],
+        camera_boxes=arr[:, 6:13],
+        alpha=arr[:, 13],
+    )
+
+
+def camera_to_velo(camera_boxes: np.ndarray, calib: KittiCalib) -> np.ndarray:
+    """KITTI camera boxes (N, 7) h w l x y z ry -> our boxes (N, 7) x y z l w h yaw in the Velodyne frame."""
+    h, w, l = camera_boxes[:, 0], camera_boxes[:, 1], camera_boxes[:, 2]
+    bottom = np.c_[camera_boxes[:, 3:6], np.ones(len(camera_boxes))] @ calib.cam_to_velo.T
+    centre = bottom[:, :3].copy()
+    centre[:, 2] += h / 2.0
+    yaw = wrap_angle(-camera_boxes[:, 6] - np.pi / 2.0)
+    return np.c_[centre, l, w, h, yaw]
+
+
+def velo_to_camera(boxes: np.ndarray, calib: KittiCalib) -> np.ndarray:
+    """Our Velodyne boxes (N, 7) x y z l w h yaw -> KITTI camera boxes (N, 7) h w l x y z ry."""
+    bottom = boxes[:, :3].copy()
+    bottom[:, 2] -= boxes[:, 5] / 2.0
+    cam = np.c_[bottom, np.ones(len(boxes))] @ calib.velo_to_cam.T
+    ry = wrap_angle(-boxes[:, 6] - np.pi / 2.0)
+    return np.c_[boxes[:, 5], boxes[:, 4], boxes[:, 3], cam[:, :3], ry]
+
+
+def format_result_line(
+    frame: int, track_id: int, type_name: str, alpha: float, bbox2d: np.ndarray, camera_box: np.ndarray,
+    score: float,
+) -> str:
+    """One KITTI tracking result line: frame id type 0 0 alpha x1 y1 x2 y2 h w l x y z ry score."""
+    nums = " ".join(f"{v:.4f}" for v in (*bbox2d, *camera_box))
+    return f"{frame} {track_id} {type_name} 0 0 {alpha:.4f} {nums} {score:.4f}"
+
+
+@dataclass(frozen=True)
+class KittiTracks:
+    """Tracking labels or results of one sequence (N rows): frames, track_ids (N,) int64, types (N,) str,
+    bbox2d (N, 4), camera_boxes (N, 7) h w l x y z ry, scores (N,) (1.0 for labels)."""
+
+    frames: np.ndarray
+    track_ids: np.ndarray
+    types: np.ndarray
+    bbox2d: np.ndarray
+    camera_boxes: np.ndarray
+    scores: np.ndarray
+
+
+def read_tracks(path: str | Path) -> KittiTracks:
+    """Read KITTI tracking labels (17 space-separated columns) or results (18, with score).
+
+    Columns: frame id type truncated occluded alpha x1 y1 x2 y2 h w l x y z ry [score]. `DontCare`
+    rows (id -1) are skipped.
+    """
+    path = Path(path)
+    rows, types = [], []
+    for num, raw in enumerate(path.read_text().splitlines(), start=1):
+        parts = raw.split()
+        if not parts:
+            continue
+        if len(parts) not in (17, 18):
+            raise InputError(f"{path}:{num}: expected 17 or 18 space-separated values, got {len(parts)}")
+        vals = _floats([parts[0], parts[1]] + parts[3:], path, num, "track")
+        if parts[2] == "DontCare" or vals[1] < 0:
+            continue
+        # vals: frame id truncated occluded alpha x1 y1 x2 y2 h w l x y z ry [score]
+        score = vals[16] if vals.size == 17 else 1.0
+        rows.append(np.r_[vals[:2], vals[5:9], vals[9:16], score])
+        types.append(parts[2])
+    arr = np.array(rows).reshape(-1, 14)
+    return KittiTracks(
+        frames=arr[:, 0].astype(np.int64),
+        track_ids=arr[:, 1].astype(np.int64),
+        types=np.array(types, dtype=object),
+        bbox2d=arr[:, 2:6],
+        camera_boxes=arr[:, 6:13],
+        scores=arr[:, 13],
+    )

@@ -1,0 +1,27 @@
+"""Shared test fixtures: paths of the real fixture data and one Prefect harness per test session."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REAL = Path(__file__).resolve().parents[2] / "shared" / "fixtures" / "real"
+
+
+@pytest.fixture(scope="session")
+def real_fixtures() -> Path:
+    """Root of ../shared/fixtures/real; tests that need it skip with the reason when it is absent."""
+    if not REAL.is_dir():
+        pytest.skip(f"real fixture data not found at {REAL} (the shared/ folder beside the checkout)")
+    return REAL
+
+
+@pytest.fixture(scope="session")
+def prefect_harness():
+    """One temporary Prefect server for the whole session (each server start costs 6-10 s)."""
+    from prefect.testing.utilities import prefect_test_harness
+
+    with prefect_test_harness(server_startup_timeout=120):
+        yield os.environ.get("PREFECT_API_URL")
