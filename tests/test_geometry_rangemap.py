@@ -246,8 +246,9 @@ def test_unproject_torch_matches_numpy_and_is_differentiable() -> None:
     tensor = torch.tensor(maps, requires_grad=True)
     pts = rm.unproject_torch(tensor, spec)
     assert pts.shape == (2, 32, 512, 3)
-    np.testing.assert_allclose(pts[0][torch.from_numpy(maps[0] > 0)].detach().numpy(), rm.unproject(maps[0], None, spec), rtol=1e-6)
-    pts.norm(dim=-1).sum().backward()
-    np.testing.assert_allclose(tensor.grad.numpy(), 1.0, atol=1e-5)
+    occupied = maps > 0
+    np.testing.assert_allclose(pts[0][torch.from_numpy(occupied[0])].detach().numpy(), rm.unproject(maps[0], None, spec), rtol=1e-6)
+    pts.norm(dim=-1).sum().backward()  # |range * unit ray| = range, so d/d range = 1 where range > 0
+    np.testing.assert_allclose(tensor.grad.numpy()[occupied], 1.0, atol=1e-5)
     with pytest.raises(InputError):
         rm.unproject_torch(torch.zeros(1, 4, 4), spec)

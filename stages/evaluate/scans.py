@@ -78,8 +78,10 @@ class ForecastInput:
 
 
 def sequence_map(dataset: DatasetView) -> dict[str, Artifact]:
-    """{sequence name: ingest artifact} of a dataset (names from its meta, else from each sequence's)."""
-    names = dataset.artifact.meta.get("sequence_names") or [s.meta.get("sequence") for s in dataset.sequences]
+    """{sequence name: ingest artifact} of a dataset (names from its meta, else from each frames table)."""
+    names = dataset.artifact.meta.get("sequence_names") or [
+        s.read_table("frames.parquet", columns=["sequence"]).column("sequence")[0].as_py() for s in dataset.sequences
+    ]
     return dict(zip(names, dataset.sequences, strict=True))
 
 

@@ -190,3 +190,47 @@ def publish_dataset(
         )
 
     return store.run_stage("dataset", CODE_VERSION, dataset_params, [o.version for o in good], build)
+
+
+class SubsetParams(StageParams):
+    """A dataset made of some sequences of another dataset (train/test splits, scaling studies)."""
+
+    label: str
+    """What the subset is for, e.g. ``train``, ``test`` or ``train-4-drives``."""
+    sequences: list[str]
+    """Names of the sequences kept, in order."""
+
+
+def run_subset(store: ArtifactStore, dataset_version: str, sequences: list[str], label: str) -> Artifact:
+    """Publish a dataset artifact holding only ``sequences`` (names) of ``dataset_version``."""
+    parent = store.get(dataset_version)
+    by_name = dict(zip(parent.meta["sequence_names"], parent.meta["sequences"], strict=True))
+    missing = [name for name in sequences if name not in by_name]
+    if missing:
+        raise InputError(f"dataset {parent.version} has no sequences {missing}; it has {sorted(by_name)}")
+    if not sequences:
+        raise InputError(f"subset {label!r} of dataset {parent.version} would hold no sequence")
+    versions = [by_name[name] for name in sequences]
+
+    def build(writer: ArtifactWriter) -> None:
+        writer.set_meta("sequences", versions)
+        writer.set_meta("sequence_names", list(sequences))
+        writer.set_meta("range_spec", parent.meta["range_spec"])
+        writer.set_meta("quarantined", [])
+        writer.set_meta("parent", parent.version)
+        writer.write_json("dataset.json", {"sequences": dict(zip(sequences, versions)), "parent": parent.version})
+
+    params = SubsetParams(label=label, sequences=list(sequences))
+    return store.run_stage("dataset", CODE_VERSION, params, [parent.version, *versions], build)
+
+
+def split_names(names: list[str], test_sequences: int) -> tuple[list[str], list[str]]:
+    """(train, test) names: the first ``test_sequences`` names in sorted order are the test set.
+
+    Taking the test set from the front keeps it fixed while new drives (later names) arrive, so
+    retraining and data-scaling runs are always scored on the same held-out drives.
+    """
+    ordered = sorted(names)
+    if not 0 < test_sequences < len(ordered):
+        raise InputError(f"cannot hold out {test_sequences} of {len(ordered)} sequences for testing")
+    return ordered[test_sequences:], ordered[:test_sequences]

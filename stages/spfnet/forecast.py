@@ -24,11 +24,18 @@ from schemas.forecasts import forecasts_table, shard_name
 from stages.core.compute import dask_client, torch_device
 from stages.core.config import StageParams
 from stages.core.errors import InputError
-from stages.core.shards import DatasetView, Shard, load_dataset, plan_shards, shard_frame_rows
+from stages.core.shards import (
+    DatasetView,
+    Shard,
+    load_dataset,
+    plan_shards,
+    shard_frame_rows,
+    write_shard_tables,
+)
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
 from stages.geometry.rangemap import RangeMapSpec, project
 from stages.spfnet.checkpoint import TrainedModel, load_trained_model
-from stages.spfnet.data import WindowSet, check_spec_matches, sequence_arrays
+from stages.spfnet.data import Batch, WindowSet, check_spec_matches, sequence_arrays
 from stages.spfnet.losses import mask_logit_threshold
 
 CODE_VERSION = "1"
@@ -81,7 +88,7 @@ def _cached_model(store_uri: str, model_version: str, device: str) -> TrainedMod
     return load_trained_model(ArtifactStore(store_uri).get(model_version), device)
 
 
-def predict(trained: TrainedModel, batch, future: int, device: str) -> tuple[np.ndarray, np.ndarray]:
+def predict(trained: TrainedModel, batch: Batch, future: int, device: str) -> tuple[np.ndarray, np.ndarray]:
     """Future range maps (B, N, H, W) float32 metres and masks (B, N, H, W) bool of one Batch."""
     cfg, spec = trained.params.model, trained.spec
     with torch.no_grad():

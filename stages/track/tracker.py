@@ -91,6 +91,11 @@ class Tracker:
         self._extra = np.zeros((0, extra_dim))  # (T, D) extra row of the last matched detection
 
     @property
+    def ids_issued(self) -> int:
+        """Number of track ids handed out so far (ids are 1..ids_issued)."""
+        return self._next_id - 1
+
+    @property
     def num_tracks(self) -> int:
         """Number of live tracks (confirmed or not)."""
         return int(self._ids.size)

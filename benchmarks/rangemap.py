@@ -1,0 +1,121 @@
+"""Benchmark: range-map projection and inverse on a real KITTI scan, against argsort-then-assign.
+
+The baseline is the usual range-image code (RangeNet++'s `LaserScan.do_range_projection`): numpy
+arcsin/arctan2, pixel indices, `argsort` by range, fancy-index assignment (ascending order here so that the
+farthest point is written last and wins, as in the paper). Both run in the same process on one core.
+
+Usage: python benchmarks/rangemap.py [--scan PATH] [--repeats N]
+Writes JSON to stdout and to benchmarks/results/rangemap.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import time
+from pathlib import Path
+from typing import Callable
+
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from stages.geometry import rangemap as rm  # noqa: E402
+
+DEFAULT_SCAN = Path("/work/shared/fixtures/real/kitti_odometry_scans/000000.bin")
+RESULTS = Path(__file__).resolve().parent / "results" / "rangemap.json"
+
+
+def argsort_projection(xyz: np.ndarray, spec: rm.RangeMapSpec) -> np.ndarray:
+    """Baseline: numpy trig, argsort by range, assign (last write = farthest wins). (K,3) -> (H,W)."""
+    depth = np.linalg.norm(xyz, 2, axis=1)
+    pitch = np.arcsin(xyz[:, 2] / depth)
+    yaw = np.arctan2(xyz[:, 1], xyz[:, 0])
+    fov_up = math.radians(spec.elev_max_deg)
+    fov = math.radians(spec.elev_max_deg - spec.elev_min_deg)
+    proj_y = np.floor((fov_up - pitch) / fov * spec.height).astype(np.int64)
+    proj_x = np.floor((np.pi - yaw) / (2 * np.pi) * spec.width).astype(np.int64) % spec.width
+    keep = (proj_y >= 0) & (proj_y < spec.height)
+    proj_y, proj_x, depth = proj_y[keep], proj_x[keep], depth[keep]
+    order = np.argsort(depth)
+    image = np.zeros((spec.height, spec.width), dtype=np.float32)
+    image[proj_y[order], proj_x[order]] = depth[order]
+    return image
+
+
+def best_time(fn: Callable[[], object], repeats: int) -> tuple[float, float]:
+    """(median, min) wall time in seconds over `repeats` calls after one warm-up call."""
+    fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return float(np.median(times)), float(np.min(times))
+
+
+def bench_preset(xyz: np.ndarray, name: str, repeats: int) -> dict[str, object]:
+    """Projection (ours vs baseline) and inverse timings for one preset."""
+    spec = rm.get_preset(name)
+    num_points = xyz.shape[0]
+    ours_med, ours_min = best_time(lambda: rm.project(xyz, spec), repeats)
+    range_map, mask = rm.project(xyz, spec)
+    result: dict[str, object] = {
+        "preset": name,
+        "project_ms_median": ours_med * 1e3,
+        "project_ms_min": ours_min * 1e3,
+        "project_points_per_s": num_points / ours_med,
+        "keep_fraction": float(mask.sum()) / num_points,
+    }
+    if spec.mode == "uniform":
+        base_med, base_min = best_time(lambda: argsort_projection(xyz[:, :3], spec), max(repeats // 5, 5))
+        baseline = argsort_projection(xyz[:, :3], spec)
+        result.update(
+            baseline_argsort_ms_median=base_med * 1e3,
+            baseline_argsort_ms_min=base_min * 1e3,
+            speedup_vs_argsort=base_med / ours_med,
+            pixels_differing_from_baseline=int(np.count_nonzero(np.abs(baseline - range_map) > 1e-4)),
+        )
+    inv_med, _ = best_time(lambda: rm.unproject(range_map, mask, spec), repeats)
+    batch = torch.from_numpy(np.repeat(range_map[None], 8, axis=0))
+    torch_med, _ = best_time(lambda: rm.unproject_torch(batch, spec), max(repeats // 5, 5))
+    result.update(
+        unproject_ms_median=inv_med * 1e3,
+        unproject_points_per_s=float(mask.sum()) / inv_med,
+        unproject_torch_batch8_ms_median=torch_med * 1e3,
+        unproject_torch_pixels_per_s=batch.numel() / torch_med,
+    )
+    return result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scan", type=Path, default=DEFAULT_SCAN)
+    parser.add_argument("--repeats", type=int, default=200)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    xyz = np.fromfile(args.scan, dtype=np.float32).reshape(-1, 4)
+    report = {
+        "benchmark": "rangemap",
+        "scan": str(args.scan),
+        "num_points": int(xyz.shape[0]),
+        "threads": 1,
+        "machine": platform.processor() or platform.machine(),
+        "goal": "project <= 1 ms per 120k-point scan on one core and >= 8x argsort-then-assign",
+        "presets": [bench_preset(xyz, name, args.repeats) for name in ("kitti-hdl64", "paper-120x1024", "kitti-hdl64-ring")],
+    }
+    uniform = [p for p in report["presets"] if "speedup_vs_argsort" in p]
+    report["goal_met"] = all(p["project_ms_median"] <= 1.0 and p["speedup_vs_argsort"] >= 8.0 for p in uniform)
+    text = json.dumps(report, indent=2)
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(text + "\n")
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
