@@ -16,16 +16,16 @@ import math
 import os
 import platform
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
+import numpy as np
+import torch
 
-from stages.geometry import rangemap as rm  # noqa: E402
+from stages.geometry import rangemap as rm
 
 DEFAULT_SCAN = Path("/work/shared/fixtures/real/kitti_odometry_scans/000000.bin")
 RESULTS = Path(__file__).resolve().parent / "results" / "rangemap.json"

@@ -19,8 +19,7 @@ from stages.core.store import ArtifactStore
 from stages.baselines.stage import BaselineParams, run_baseline
 from stages.evaluate.scans import ScanEvalParams, run_evaluate_scans
 from stages.ingest.stage import IngestParams, run_ingest, run_subset, split_names
-from stages.simulate.config import preset_params
-from stages.simulate.stage import run_simulate
+from stages.simulate import preset_params, run_simulate
 from stages.spfnet.forecast import ForecastParams, run_forecast
 from stages.spfnet.presets import get_preset as train_preset
 from stages.spfnet.train import run_train

@@ -89,7 +89,9 @@ def num_steps_of(table: pa.Table, source: str) -> int | None:
     try:
         return int(meta[NUM_STEPS_KEY])
     except ValueError:
-        raise InputError(f"{source}: metadata spf2.num_steps is not an integer: {meta[NUM_STEPS_KEY]!r}") from None
+        raise InputError(
+            f"{source}: metadata spf2.num_steps is not an integer: {meta[NUM_STEPS_KEY]!r}"
+        ) from None
 
 
 PAST_TRACKS = "past_tracks"
@@ -115,12 +117,20 @@ in the origin frame; observed = a detection was matched at that frame (else a co
 
 
 def past_tracks_table(
-    num_past: int, samples: list[str], track_ids: np.ndarray, steps: np.ndarray, categories: list[str],
-    boxes: np.ndarray, scores: np.ndarray, observed: np.ndarray,
+    num_past: int,
+    samples: list[str],
+    track_ids: np.ndarray,
+    steps: np.ndarray,
+    categories: list[str],
+    boxes: np.ndarray,
+    scores: np.ndarray,
+    observed: np.ndarray,
 ) -> pa.Table:
     """Build a past-tracks table: (R,) columns and boxes (R, 7) x y z l w h yaw in the origin frame."""
     boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
-    schema = make_schema(PAST_TRACKS, VERSION, list(PAST_TRACKS_SCHEMA), {NUM_PAST_KEY: str(int(num_past)).encode()})
+    schema = make_schema(
+        PAST_TRACKS, VERSION, list(PAST_TRACKS_SCHEMA), {NUM_PAST_KEY: str(int(num_past)).encode()}
+    )
     columns = [
         pa.array(list(samples), pa.string()),
         pa.array(np.asarray(track_ids, dtype=np.int64), pa.int64()),

@@ -34,26 +34,35 @@ def pred_table(rows, num_steps=N):
     return trajectories_table(num_steps, s, np.array(t), np.array(k), np.c_[x, y], modes=np.array(m))
 
 
-GT = gt_table([
-    ("s1", 1, 1, 0.0, 0.0), ("s1", 1, 2, 1.0, 0.0),
-    ("s1", 2, 1, 10.0, 0.0), ("s1", 2, 2, 11.0, 0.0),
-    ("s2", 3, 1, 0.0, 5.0),  # leaves the scene: step 2 missing
-    ("s2", 4, 1, 20.0, 20.0), ("s2", 4, 2, 21.0, 20.0),
-])
+GT = gt_table(
+    [
+        ("s1", 1, 1, 0.0, 0.0),
+        ("s1", 1, 2, 1.0, 0.0),
+        ("s1", 2, 1, 10.0, 0.0),
+        ("s1", 2, 2, 11.0, 0.0),
+        ("s2", 3, 1, 0.0, 5.0),  # leaves the scene: step 2 missing
+        ("s2", 4, 1, 20.0, 20.0),
+        ("s2", 4, 2, 21.0, 20.0),
+    ]
+)
 # method A, deterministic: ADE 1.0 / FDE 1.0, ADE 1.5 / FDE 2.5, ADE 0.2 / FDE 0.2 (GT 3 at step 1 only)
-PRED_A = pred_table([
-    ("s1", 7, 0, [(0.0, 1.0), (1.0, 1.0)]),
-    ("s1", 8, 0, [(10.0, 0.5), (11.0, 2.5)]),
-    ("s2", 9, 0, [(0.0, 5.2), (100.0, 100.0)]),
-])
+PRED_A = pred_table(
+    [
+        ("s1", 7, 0, [(0.0, 1.0), (1.0, 1.0)]),
+        ("s1", 8, 0, [(10.0, 0.5), (11.0, 2.5)]),
+        ("s2", 9, 0, [(0.0, 5.2), (100.0, 100.0)]),
+    ]
+)
 # method B, two modes: mode 0 ADE 2.25 FDE 1.5; mode 1 ADE 1.25 FDE 2.0 -> minADE 1.25, minFDE 1.5;
 # plus a far-off false positive in s2
-PRED_B = pred_table([
-    ("s1", 1, 0, [(0.0, 3.0), (1.0, 1.5)]),
-    ("s1", 1, 1, [(0.0, 0.5), (1.0, -2.0)]),
-    ("s2", 5, 0, [(500.0, 500.0), (501.0, 500.0)]),
-    ("s2", 5, 1, [(500.0, 500.0), (501.0, 500.0)]),
-])
+PRED_B = pred_table(
+    [
+        ("s1", 1, 0, [(0.0, 3.0), (1.0, 1.5)]),
+        ("s1", 1, 1, [(0.0, 0.5), (1.0, -2.0)]),
+        ("s2", 5, 0, [(500.0, 500.0), (501.0, 500.0)]),
+        ("s2", 5, 1, [(500.0, 500.0), (501.0, 500.0)]),
+    ]
+)
 
 
 def test_hand_computed_two_methods_four_recall_levels():
@@ -128,7 +137,9 @@ trajectory = st.lists(st.tuples(st.floats(-50, 50), st.floats(-50, 50)), min_siz
 
 @settings(max_examples=25, deadline=None)
 @given(
-    objects=st.lists(st.tuples(st.sampled_from(["a", "b", "c"]), trajectory, st.integers(1, 3)), min_size=1, max_size=6),
+    objects=st.lists(
+        st.tuples(st.sampled_from(["a", "b", "c"]), trajectory, st.integers(1, 3)), min_size=1, max_size=6
+    ),
     far=st.tuples(st.floats(200, 1e4), st.floats(200, 1e4)),
 )
 def test_properties_perfect_prediction_and_far_false_positive(objects, far):
@@ -136,7 +147,9 @@ def test_properties_perfect_prediction_and_far_false_positive(objects, far):
     for k, (sample, traj, length) in enumerate(objects):
         gt_rows += [(sample, k, step + 1, *traj[step]) for step in range(length)]  # GT may stop early
         pred_rows.append((sample, 100 + k, 0, traj))
-    gt = trajectories_table(3, *zip(*[(r[0], r[1], r[2]) for r in gt_rows]), np.array([r[3:] for r in gt_rows]))
+    gt = trajectories_table(
+        3, *zip(*[(r[0], r[1], r[2]) for r in gt_rows]), np.array([r[3:] for r in gt_rows])
+    )
     perfect = _pred3(pred_rows)
     report = evaluate_trajectories(gt, {"perfect": perfect}, num_recalls=40)
     m = report["methods"]["perfect"]
@@ -165,17 +178,33 @@ def test_cli_writes_json_and_plot(tmp_path):
         """Nothing."""
 
     out = tmp_path / "report.json"
-    result = CliRunner().invoke(evaluate_app, [
-        "trajectories", "--gt", str(tmp_path / "gt.parquet"), "--pred", f"A={tmp_path / 'a.parquet'}",
-        "--pred", f"B={tmp_path / 'b.parquet'}", "--num-recalls", "4", "--max-ade", "4.0", "--out", str(out),
-    ])
+    result = CliRunner().invoke(
+        evaluate_app,
+        [
+            "trajectories",
+            "--gt",
+            str(tmp_path / "gt.parquet"),
+            "--pred",
+            f"A={tmp_path / 'a.parquet'}",
+            "--pred",
+            f"B={tmp_path / 'b.parquet'}",
+            "--num-recalls",
+            "4",
+            "--max-ade",
+            "4.0",
+            "--out",
+            str(out),
+        ],
+    )
     assert result.exit_code == 0, result.output
     assert result.output.strip().splitlines()[-1] == str(out)
     report = json.loads(out.read_text())
     assert report["methods"]["B"]["aade"] == pytest.approx(1.25, abs=1e-9)
     assert out.with_suffix(".png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    bad = CliRunner().invoke(evaluate_app, ["trajectories", "--gt", str(tmp_path / "gt.parquet"), "--pred",
-                                            "nofile", "--out", str(out)])
+    bad = CliRunner().invoke(
+        evaluate_app,
+        ["trajectories", "--gt", str(tmp_path / "gt.parquet"), "--pred", "nofile", "--out", str(out)],
+    )
     assert bad.exit_code != 0
 
 
@@ -190,6 +219,7 @@ def test_stage_entry_reads_artifacts(tmp_path):
         def build(w):
             for fname, table in files.items():
                 w.write_table(fname, table)
+
         return store.run_stage("fixture", "1", _Fixture(name=name), [], build)
 
     gt_art = make("gt", {GROUND_TRUTH_FILE: GT, PREDICTIONS_FILE: PRED_A})
@@ -199,7 +229,9 @@ def test_stage_entry_reads_artifacts(tmp_path):
     report = art.read_json("trajectory_metrics.json")
     assert report["methods"]["A"]["aade"] == pytest.approx(0.2, abs=1e-9)
     assert art.read_bytes("ade_over_recall.png")[:4] == b"\x89PNG"
-    again = run_evaluate_trajectories(store, params, gt_art.version, {"A": gt_art.version, "B": b_art.version})
+    again = run_evaluate_trajectories(
+        store, params, gt_art.version, {"A": gt_art.version, "B": b_art.version}
+    )
     assert again.version == art.version
     with pytest.raises(InputError, match="gt_trajectories.parquet"):
         run_evaluate_trajectories(store, params, b_art.version, {"A": gt_art.version})

@@ -113,7 +113,7 @@ def test_bad_points_are_dropped_or_refused() -> None:
     pts = np.array([[np.nan, 0, 0], [0, 0, 0], [np.inf, 1, 1], [5, 1, -0.5]], dtype=np.float32)
     range_map, mask = rm.project(pts, spec)
     assert mask.sum() == 1 and np.isfinite(range_map).all()
-    empty, empty_mask = rm.project(np.zeros((0, 3), np.float32), spec)
+    _, empty_mask = rm.project(np.zeros((0, 3), np.float32), spec)
     assert not empty_mask.any() and rm.keep_fraction(np.zeros((0, 3)), spec) == 0.0
     with pytest.raises(InputError, match="shape"):
         rm.project(np.zeros((5, 2)), spec)

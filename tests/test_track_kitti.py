@@ -37,7 +37,9 @@ def detection_lines(num_frames=12):
             if k == 1 and f == 6:
                 continue
             z = 10.0 + speed * f
-            lines.append(f"{f},2,{100 + 300 * k},150,{200 + 300 * k},220,{0.9 - 0.1 * k:.2f},1.5,1.6,3.9,{x},1.7,{z},-1.57,-1.3")
+            lines.append(
+                f"{f},2,{100 + 300 * k},150,{200 + 300 * k},220,{0.9 - 0.1 * k:.2f},1.5,1.6,3.9,{x},1.7,{z},-1.57,-1.3"
+            )
     return lines
 
 
@@ -92,8 +94,18 @@ def test_track_command_writes_kitti_results(tmp_path):
         """Nothing."""
 
     result = CliRunner().invoke(
-        app, ["track", "--detections", str(det_dir), "--format", "kitti-tracking", "--calib", str(calib_dir),
-              "--out", str(out_dir)],
+        app,
+        [
+            "track",
+            "--detections",
+            str(det_dir),
+            "--format",
+            "kitti-tracking",
+            "--calib",
+            str(calib_dir),
+            "--out",
+            str(out_dir),
+        ],
     )
     assert result.exit_code == 0, result.output
     assert result.output.strip().splitlines()[-1] == str(out_dir)
@@ -109,3 +121,35 @@ def test_track_command_writes_kitti_results(tmp_path):
     # the coasted frame of the second car is reported with its predicted box
     right = ~left
     assert 6 in set(tracks.frames[right])
+
+
+# three lines of a published detection file (PointRCNN on KITTI tracking val sequence 0008, as released
+# with AB3DMOT in data/KITTI/detection/pointrcnn_Car_val/0008.txt): scores are logits and may be negative
+PUBLISHED = """0,2,147.5421,196.9926,314.0278,281.5120,12.3170,1.5005,1.6285,4.1865,-8.2863,2.1115,16.1333,1.5404,2.0149
+0,2,459.7765,186.1911,492.2947,210.3765,-0.1130,1.4980,1.6085,3.8258,-9.0407,2.4356,48.7642,1.5375,1.7208
+1,2,15.5503,199.2349,254.1231,307.3462,12.7714,1.4774,1.6329,4.2138,-8.2809,2.0321,13.0280,1.5406,2.1068
+"""
+
+
+def test_published_detection_lines_parse(tmp_path):
+    path = tmp_path / "0008.txt"
+    path.write_text(PUBLISHED)
+    det = kitti.read_detections(path)
+    assert list(det.types) == ["Car"] * 3
+    np.testing.assert_array_equal(det.frames, [0, 0, 1])
+    np.testing.assert_allclose(det.scores, [12.3170, -0.1130, 12.7714])
+    np.testing.assert_allclose(
+        det.camera_boxes[0], [1.5005, 1.6285, 4.1865, -8.2863, 2.1115, 16.1333, 1.5404]
+    )
+    np.testing.assert_allclose(det.bbox2d[2], [15.5503, 199.2349, 254.1231, 307.3462])
+
+
+def test_empty_detection_file_gives_empty_results(tmp_path):
+    from stages.track.sequences import track_kitti_sequence
+    from stages.track.tracker import TrackerConfig
+
+    (tmp_path / "0000.txt").write_text("")
+    det = kitti.read_detections(tmp_path / "0000.txt")
+    calib = kitti.read_calib(write_calib(tmp_path / "calib.txt"))
+    assert det.frames.size == 0
+    assert track_kitti_sequence(det, calib, TrackerConfig()) == []

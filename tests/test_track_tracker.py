@@ -25,7 +25,9 @@ def test_clean_ground_truth_keeps_one_id_per_object():
     rng = np.random.default_rng(0)
     start = rng.uniform(-30, 30, (8, 2)) * [1, 1] + np.arange(8)[:, None] * [0, 8]
     vel = rng.uniform(-0.8, 0.8, (8, 2))
-    frames = [[car(*(start[k] + vel[k] * f), np.arctan2(vel[k, 1], vel[k, 0])) for k in range(8)] for f in range(60)]
+    frames = [
+        [car(*(start[k] + vel[k] * f), np.arctan2(vel[k, 1], vel[k, 0])) for k in range(8)] for f in range(60)
+    ]
     out = run(frames)
     # every frame reports all 8 objects, always with the same 8 ids, in a stable object <-> id relation
     ids = ids_of(out)
@@ -48,15 +50,19 @@ def test_crossing_objects_keep_identity():
 
 def test_occlusion_gap_up_to_max_age_is_bridged():
     config = TrackerConfig(max_age=3, report_missed=0)
-    moving = lambda f: car(0.5 * f, 0.0)  # noqa: E731
+    moving = lambda f: car(0.5 * f, 0.0)
     gap = 3
-    frames = [[moving(f)] for f in range(10)] + [[] for _ in range(gap)] + [[moving(f)] for f in range(13, 20)]
+    frames = (
+        [[moving(f)] for f in range(10)] + [[] for _ in range(gap)] + [[moving(f)] for f in range(13, 20)]
+    )
     out = run(frames, config)
     reported = set(np.concatenate([o.ids for o in out]))
     assert reported == {1}
     assert all(o.ids.size == 0 for o in out[10:13])  # not reported while missed (report_missed=0)
     # one frame longer than max_age: the old track died, a new id starts
-    frames = [[moving(f)] for f in range(10)] + [[] for _ in range(gap + 1)] + [[moving(f)] for f in range(14, 20)]
+    frames = (
+        [[moving(f)] for f in range(10)] + [[] for _ in range(gap + 1)] + [[moving(f)] for f in range(14, 20)]
+    )
     out = run(frames, config)
     assert set(np.concatenate([o.ids for o in out])) == {1, 2}
 

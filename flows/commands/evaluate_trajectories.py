@@ -29,10 +29,14 @@ def register(app: typer.Typer) -> None:
     @app.command("trajectories")
     def trajectories(
         gt: Annotated[Path, typer.Option(help="ground-truth trajectory table (parquet)")],
-        pred: Annotated[list[str], typer.Option(help="NAME=FILE predicted trajectory table; repeat per method")],
+        pred: Annotated[
+            list[str], typer.Option(help="NAME=FILE predicted trajectory table; repeat per method")
+        ],
         out: Annotated[Path, typer.Option(help="output JSON report (a PNG plot is written next to it)")],
         num_recalls: Annotated[int, typer.Option(help="L, number of recall levels")] = 40,
-        max_ade: Annotated[float, typer.Option(help="pairwise minADE threshold of a true positive (m)")] = 4.0,
+        max_ade: Annotated[
+            float, typer.Option(help="pairwise minADE threshold of a true positive (m)")
+        ] = 4.0,
     ) -> None:
         """Match predictions to ground truth (Hungarian on minADE) and report ADE/FDE over recall, AADE/AFDE."""
         params = TrajectoryEvalParams(num_recalls=num_recalls, max_ade=max_ade)

@@ -29,10 +29,15 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Track KITTI detections (frame, type, 2D box, score, h w l x y z ry, alpha) per sequence."""
         if format != "kitti-tracking":
-            raise typer.BadParameter(f"unknown format {format!r} (supported: kitti-tracking)", param_hint="--format")
+            raise typer.BadParameter(
+                f"unknown format {format!r} (supported: kitti-tracking)", param_hint="--format"
+            )
         config = TrackerConfig(
-            iou_threshold=iou_threshold, min_hits=min_hits, max_age=max_age,
-            report_missed=report_missed, score_threshold=score_threshold,
+            iou_threshold=iou_threshold,
+            min_hits=min_hits,
+            max_age=max_age,
+            report_missed=report_missed,
+            score_threshold=score_threshold,
         )
         written = track_kitti_folder(detections, calib, out, config, category or None)
         typer.echo(f"tracked {len(written)} sequences")

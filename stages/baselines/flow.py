@@ -2,9 +2,9 @@
 
 Two estimators of the per-point motion (metres per frame, in the sensor frame of the last scan):
 
-- ``cluster``: remove the ground plane (RANSAC), cluster the rest (DBSCAN); each cluster's rigid
-  motion is ICP of its points onto the ego-compensated previous scan; ground and unmatched
-  clusters are static. A point of cluster c at future step s is at ``D^s F_c^s p``.
+- ``cluster``: remove the ground plane (RANSAC), cluster the rest (DBSCAN); each cluster's planar
+  rigid motion is ICP of its points onto the ego-compensated previous scan's off-ground points,
+  kept only when it clearly improves the fit; ground and other clusters are static. A point of cluster c at future step s is at ``D^s F_c^s p``.
 - ``nn``: each point's displacement from its nearest neighbour in the ego-compensated previous
   scan, median-smoothed over its k nearest points, zero below the noise floor; ``D^s (p + s r)``.
 """
@@ -57,16 +57,55 @@ def _non_ground(points: np.ndarray, config: FlowConfig) -> np.ndarray:
     return keep
 
 
+def planar(motion: np.ndarray) -> np.ndarray:
+    """The part of a rigid motion (4,4) that a ground vehicle can do: yaw and x/y translation."""
+    yaw = np.arctan2(motion[1, 0], motion[0, 0])
+    flat = np.eye(4)
+    flat[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
+    flat[:2, 3] = motion[:2, 3]
+    return flat
+
+
+def _cluster_motion(
+    members: np.ndarray, previous: np.ndarray, tree: cKDTree, config: FlowConfig, icp: IcpConfig
+) -> np.ndarray | None:
+    """Planar motion (4,4) of one cluster (C,3) from the previous frame, or None when it is static.
+
+    ICP of the cluster onto the nearby previous points; the motion counts only when it moves the
+    cluster by at least ``min_flow`` and cuts its mean nearest-neighbour residual by a third.
+    """
+    near = tree.query_ball_point(members, config.max_flow)
+    target_idx = np.unique(np.concatenate([np.asarray(n, dtype=np.int64) for n in near]))
+    if len(target_idx) < config.cluster_min_points:
+        return None
+    target = previous[target_idx]
+    back = planar(register_point_to_point(members, target, icp))
+    motion = np.linalg.inv(back)
+    local = cKDTree(target)
+    before = local.query(members)[0].mean()
+    after = local.query(transform_points(members, back))[0].mean()
+    moved = np.linalg.norm(motion[:3, 3])
+    if config.min_flow <= moved <= config.max_flow and after < RESIDUAL_GAIN * before:
+        return motion
+    return None
+
+
+RESIDUAL_GAIN = 2.0 / 3.0
+"""A cluster's motion must shrink its mean residual to this fraction of the static residual."""
+
+
 def cluster_motions(
     last: np.ndarray, previous: np.ndarray, config: FlowConfig, icp: IcpConfig
 ) -> tuple[np.ndarray, list[np.ndarray]]:
-    """Label each point of ``last`` (K,3) with a cluster (-1 = static) and return each cluster's motion.
+    """Label each point of ``last`` (K,3) with a moving cluster (-1 = static) and return their motions.
 
-    ``previous`` (L,3) is the ego-compensated previous scan (in the frame of ``last``). Returns
-    labels (K,) int and per-cluster (4,4) motions taking the cluster from the previous frame to now.
+    ``previous`` (L,3) is the ego-compensated previous scan (in the frame of ``last``). Ground points
+    of both scans are left out. Returns labels (K,) int and one (4,4) planar motion per moving
+    cluster, taking it from the previous frame to now.
     """
     labels = np.full(len(last), -1, dtype=np.int64)
     moving = np.flatnonzero(_non_ground(last, config))
+    previous = previous[_non_ground(previous, config)]
     if len(moving) == 0 or len(previous) == 0:
         return labels, []
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(last[moving]))
@@ -76,14 +115,8 @@ def cluster_motions(
     motions: list[np.ndarray] = []
     for cluster in range(int(found.max()) + 1 if len(found) else 0):
         members = moving[found == cluster]
-        near = tree.query_ball_point(last[members], config.max_flow)
-        target_idx = np.unique(np.concatenate([np.asarray(n, dtype=np.int64) for n in near]))
-        if len(target_idx) < config.cluster_min_points:
-            continue
-        back = register_point_to_point(last[members], previous[target_idx], object_icp)
-        motion = np.linalg.inv(back)
-        shift = np.linalg.norm(motion[:3, 3])
-        if config.min_flow <= shift <= config.max_flow:
+        motion = _cluster_motion(last[members], previous, tree, config, object_icp)
+        if motion is not None:
             labels[members] = len(motions)
             motions.append(motion)
     return labels, motions

@@ -27,7 +27,7 @@ from stages.core.shards import (
     write_shard_tables,
 )
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
-from stages.geometry.rangemap import RangeMapSpec, project
+from stages.geometry.rangemap import RangeMapSpec, project, ring_indices
 
 CODE_VERSION = "1"
 
@@ -57,6 +57,15 @@ class BaselineParams(StageParams):
     """LocalCluster worker processes (False: threads in this process, for in-memory stores)."""
 
 
+def _rings(last_scan: np.ndarray, spec: RangeMapSpec) -> np.ndarray | None:
+    """Ring-mode specs: each warped point keeps the laser ring of its source point in the last scan.
+
+    Every baseline moves the points of the last scan one by one, in scan order, so the rings recovered
+    from that scan's order apply to its forecasts. None for uniform specs.
+    """
+    return ring_indices(last_scan) if spec.mode == "ring" else None
+
+
 def forecast_shard(store: ArtifactStore, params: BaselineParams, spec_json: str, shard: Shard) -> pa.Table:
     """Forecast every window of ``shard``: (windows x N) rows of the forecasts table."""
     spec = RangeMapSpec.model_validate_json(spec_json)
@@ -77,8 +86,9 @@ def forecast_shard(store: ArtifactStore, params: BaselineParams, spec_json: str,
             params.config,
         )
         origin = past[-1]
+        rings = _rings(scans[int(frames["frame"][origin])], spec)
         for step, (row, cloud) in enumerate(zip(future, clouds, strict=True), start=1):
-            range_map, mask = project(np.asarray(cloud, dtype=np.float32), spec)
+            range_map, mask = project(np.asarray(cloud, dtype=np.float32), spec, rings)
             columns["origin"].append(int(frames["frame"][origin]))
             columns["step"].append(step)
             columns["frame"].append(int(frames["frame"][row]))

@@ -30,8 +30,13 @@ class BoxSet:
 
     def select(self, mask: np.ndarray) -> BoxSet:
         """Rows where mask (B,) is True."""
-        return BoxSet(self.frames[mask], self.track_ids[mask], self.categories[mask], self.boxes[mask],
-                      self.scores[mask])
+        return BoxSet(
+            self.frames[mask],
+            self.track_ids[mask],
+            self.categories[mask],
+            self.boxes[mask],
+            self.scores[mask],
+        )
 
     def in_frames(self, frames: np.ndarray) -> BoxSet:
         """Rows whose frame is one of `frames`."""
@@ -68,8 +73,9 @@ def boxes_from_table(table: pa.Table) -> dict[str, BoxSet]:
 
 def empty_boxes() -> BoxSet:
     """A BoxSet with no rows."""
-    return BoxSet(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, dtype=str), np.zeros((0, 7)),
-                  np.zeros(0))
+    return BoxSet(
+        np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, dtype=str), np.zeros((0, 7)), np.zeros(0)
+    )
 
 
 def load_dataset(store: ArtifactStore, dataset_version: str) -> list[SequenceData]:
@@ -89,11 +95,13 @@ def load_dataset(store: ArtifactStore, dataset_version: str) -> list[SequenceDat
         name = str(names[0])
         poses = np.asarray(frames.column("pose").combine_chunks().flatten()).reshape(-1, 4, 4)
         boxes = boxes_from_table(art.read_table("boxes.parquet")).get(name, empty_boxes())
-        out.append(SequenceData(
-            name=name,
-            frames=frames.column("frame").to_numpy()[order].astype(np.int64),
-            timestamps=frames.column("timestamp").to_numpy()[order].astype(np.float64),
-            poses=poses[order],
-            boxes=boxes,
-        ))
+        out.append(
+            SequenceData(
+                name=name,
+                frames=frames.column("frame").to_numpy()[order].astype(np.int64),
+                timestamps=frames.column("timestamp").to_numpy()[order].astype(np.float64),
+                poses=poses[order],
+                boxes=boxes,
+            )
+        )
     return out

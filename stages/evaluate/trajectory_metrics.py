@@ -88,6 +88,17 @@ def _columns(table: pa.Table, names: list[str], source: str) -> list[np.ndarray]
     return out
 
 
+def _sample_codes(table: pa.Table, source: str) -> tuple[np.ndarray, np.ndarray]:
+    """Sample column as (names (S,) str, code per row (R,) int64), hashed by Arrow (no string sort)."""
+    if "sample" not in table.column_names:
+        raise InputError(f"{source}: trajectory table lacks column 'sample' (has {table.column_names})")
+    col = table.column("sample")
+    if col.null_count:
+        raise InputError(f"{source}: column 'sample' has {col.null_count} null values")
+    encoded = col.combine_chunks().dictionary_encode()
+    return np.array(encoded.dictionary.to_pylist(), dtype=object), encoded.indices.to_numpy().astype(np.int64)
+
+
 def _check_positions(xy: np.ndarray, steps: np.ndarray, num_steps: int, source: str) -> None:
     """Finite positions and steps within 1..N; InputError naming the first bad row otherwise."""
     bad = np.nonzero(~np.isfinite(xy).all(axis=1))[0]
@@ -98,112 +109,108 @@ def _check_positions(xy: np.ndarray, steps: np.ndarray, num_steps: int, source: 
         raise InputError(f"{source}: row {bad[0]}: step {steps[bad[0]]} outside 1..{num_steps}")
 
 
-def _group(keys: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """Lexicographic groups of rows by key columns: (group index per row (R,), first row of each group)."""
-    order = np.lexsort(keys[::-1])
-    sorted_keys = [k[order] for k in keys]
-    change = np.zeros(order.size, dtype=bool)
-    if order.size:
-        change[0] = True
-        for k in sorted_keys:
-            change[1:] |= k[1:] != k[:-1]
-    group_sorted = np.cumsum(change) - 1
+def _group(sample_code: np.ndarray, track_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Group rows by (sample, track): (group index per row (R,), first row of each group), groups sorted."""
+    order = np.lexsort((track_ids, sample_code))
+    change = np.ones(order.size, dtype=bool)
+    change[1:] = (sample_code[order][1:] != sample_code[order][:-1]) | (
+        track_ids[order][1:] != track_ids[order][:-1]
+    )
     group = np.empty(order.size, dtype=np.int64)
-    group[order] = group_sorted
+    group[order] = np.cumsum(change) - 1
     return group, order[change]
 
 
-def load_ground_truth(table: pa.Table, source: str = "ground truth", num_steps: int | None = None) -> GroundTruth:
+def _first_repeat(cells: np.ndarray, size: int) -> int | None:
+    """Index of the first row whose dense cell (R,) int repeats an earlier row's, or None."""
+    counts = np.bincount(cells, minlength=size)
+    if counts.max(initial=0) <= 1:
+        return None
+    repeated = np.nonzero(counts[cells] > 1)[0]
+    return int(repeated[1])
+
+
+def load_ground_truth(
+    table: pa.Table, source: str = "ground truth", num_steps: int | None = None
+) -> GroundTruth:
     """Dense ground truth from a trajectory table; N from its metadata, `num_steps`, or the largest step."""
-    samples, track_ids, steps, x, y = _columns(table, ["sample", "track_id", "step", "x", "y"], source)
-    samples = samples.astype(str)
+    track_ids, steps, x, y = _columns(table, ["track_id", "step", "x", "y"], source)
+    names, sample_code = _sample_codes(table, source)
     steps = steps.astype(np.int64)
-    if samples.size == 0:
+    if steps.size == 0:
         raise InputError(f"{source}: no ground-truth trajectories")
     n = num_steps or num_steps_of(table, source) or int(steps.max())
     xy = np.stack([x, y], axis=1).astype(np.float64)
     _check_positions(xy, steps, n, source)
-    names, sample_code = np.unique(samples, return_inverse=True)
-    group, first = _group([sample_code, track_ids])
+    group, first = _group(sample_code, track_ids)
+    row = _first_repeat(group * n + steps - 1, first.size * n)
+    if row is not None:
+        raise InputError(
+            f"{source}: sample {names[sample_code[row]]!r} track {track_ids[row]} step {steps[row]} appears twice"
+        )
     dense = np.full((first.size, n, 2), np.nan)
     valid = np.zeros((first.size, n), dtype=bool)
-    dup = _duplicates(group, steps)
-    if dup.any():
-        row = int(np.nonzero(dup)[0][0])
-        raise InputError(f"{source}: sample {samples[row]!r} track {track_ids[row]} step {steps[row]} appears twice")
     dense[group, steps - 1] = xy
     valid[group, steps - 1] = True
     last = n - 1 - np.argmax(valid[:, ::-1], axis=1)
     return GroundTruth(names, sample_code[first], track_ids[first].astype(np.int64), dense, valid, last)
 
 
-def _duplicates(group: np.ndarray, steps: np.ndarray, modes: np.ndarray | None = None) -> np.ndarray:
-    """(R,) bool marking rows whose (group, [mode,] step) appeared in an earlier row."""
-    key = group * (steps.max() + 1) + steps
-    if modes is not None:
-        key = key * (modes.max() + 1) + modes
-    _, first = np.unique(key, return_index=True)
-    dup = np.ones(key.size, dtype=bool)
-    dup[first] = False
-    return dup
-
-
 def load_predictions(table: pa.Table, gt: GroundTruth, source: str = "predictions") -> Predictions:
     """Dense predictions from a trajectory table with modes; every (sample, track, mode) needs steps 1..N."""
-    cols = _columns(table, ["sample", "track_id", "step", "x", "y", "mode"], source)
-    samples, track_ids, steps, x, y, modes = cols
-    samples, steps, modes = samples.astype(str), steps.astype(np.int64), modes.astype(np.int64)
+    track_ids, steps, x, y, modes = _columns(table, ["track_id", "step", "x", "y", "mode"], source)
+    names, sample_code = _sample_codes(table, source)
+    steps, modes = steps.astype(np.int64), modes.astype(np.int64)
     n = gt.num_steps
     declared = num_steps_of(table, source)
     if declared is not None and declared != n:
         raise InputError(f"{source}: horizon spf2.num_steps={declared} but the ground truth has {n} steps")
-    if samples.size == 0:
+    if steps.size == 0:
         return Predictions(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 1, n, 2)))
     xy = np.stack([x, y], axis=1).astype(np.float64)
     _check_positions(xy, steps, n, source)
     if (modes < 0).any():
         raise InputError(f"{source}: row {int(np.argmax(modes < 0))}: negative mode")
-    names, sample_code = np.unique(samples, return_inverse=True)
-    group, first = _group([sample_code, track_ids])
-    dup = _duplicates(group, steps, modes)
-    if dup.any():
-        row = int(np.nonzero(dup)[0][0])
-        raise InputError(
-            f"{source}: sample {samples[row]!r} track {track_ids[row]} mode {modes[row]} step {steps[row]} appears twice"
-        )
+    group, first = _group(sample_code, track_ids)
     num_modes = int(modes.max()) + 1
-    dense = np.full((first.size, num_modes, n, 2), np.nan)
-    dense[group, modes, steps - 1] = xy
-    _check_complete(dense, samples[first], track_ids[first], np.unique(np.c_[group, modes], axis=0), source)
-    lookup = {name: k for k, name in enumerate(gt.samples)}
-    sample_of = np.array([lookup.get(name, -1) for name in names])[sample_code[first]]
-    return Predictions(sample_of.astype(np.int64), track_ids[first].astype(np.int64), dense)
-
-
-def _check_complete(
-    dense: np.ndarray, samples: np.ndarray, track_ids: np.ndarray, present: np.ndarray, source: str
-) -> None:
-    """Every present (trajectory, mode) of dense (U, K, N, 2) must have all N steps; InputError otherwise."""
-    filled = ~np.isnan(dense[present[:, 0], present[:, 1], :, 0])  # (Q, N)
-    incomplete = np.nonzero(~filled.all(axis=1))[0]
-    if incomplete.size:
-        u, mode = present[incomplete[0]]
-        missing = (np.nonzero(~filled[incomplete[0]])[0] + 1).tolist()
+    cells = (group * num_modes + modes) * n + steps - 1
+    row = _first_repeat(cells, first.size * num_modes * n)
+    if row is not None:
         raise InputError(
-            f"{source}: prediction for sample {samples[u]!r} track {track_ids[u]} mode {mode} misses steps "
-            f"{missing} of 1..{dense.shape[2]}: a prediction must give every step (continue lost tracks "
-            "with their motion model)"
+            f"{source}: sample {names[sample_code[row]]!r} track {track_ids[row]} mode {modes[row]} "
+            f"step {steps[row]} appears twice"
         )
+    dense = np.full((first.size, num_modes, n, 2), np.nan)
+    dense.reshape(-1, 2)[cells] = xy
+    filled = np.bincount(
+        group * num_modes + modes, minlength=first.size * num_modes
+    )  # steps per (track, mode)
+    bad = np.nonzero((filled > 0) & (filled < n))[0]
+    if bad.size:
+        u, mode = divmod(int(bad[0]), num_modes)
+        missing = (np.nonzero(np.isnan(dense[u, mode, :, 0]))[0] + 1).tolist()
+        raise InputError(
+            f"{source}: prediction for sample {names[sample_code[first[u]]]!r} track {track_ids[first[u]]} "
+            f"mode {mode} misses steps {missing} of 1..{n}: a prediction must give every step (continue lost "
+            "tracks with their motion model)"
+        )
+    lookup = {name: k for k, name in enumerate(gt.samples)}
+    sample_of = np.array([lookup.get(name, -1) for name in names], dtype=np.int64)[sample_code[first]]
+    return Predictions(sample_of, track_ids[first].astype(np.int64), dense)
 
 
-def pairwise_errors(pred_xy: np.ndarray, gt_xy: np.ndarray, gt_valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def pairwise_errors(
+    pred_xy: np.ndarray, gt_xy: np.ndarray, gt_valid: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Pairwise minADE and minFDE of predictions (U, K, N, 2) against ground truth (V, N, 2), valid (V, N).
 
     Returns (U, V) minADE (mean over valid steps, min over modes) and (U, V) minFDE (at each ground
     truth's last valid step, min over modes), metres. Modes that are NaN are ignored.
     """
-    dist = np.linalg.norm(pred_xy[:, :, None] - gt_xy[None, None], axis=-1)  # (U, K, V, N)
-    dist = np.where(gt_valid[None, None], dist, 0.0)
+    dx = pred_xy[:, :, None, :, 0] - gt_xy[None, None, :, :, 0]  # (U, K, V, N)
+    dy = pred_xy[:, :, None, :, 1] - gt_xy[None, None, :, :, 1]
+    dist = np.sqrt(dx * dx + dy * dy)
+    dist[:, :, ~gt_valid] = 0.0
     ade = dist.sum(axis=-1) / gt_valid.sum(axis=-1)[None, None]  # (U, K, V)
     last = gt_xy.shape[1] - 1 - np.argmax(gt_valid[:, ::-1], axis=1)  # (V,)
     fde = np.take_along_axis(dist, last[None, None, :, None], axis=-1)[..., 0]  # (U, K, V)
@@ -242,10 +249,14 @@ def match_method(gt: GroundTruth, pred: Predictions, max_ade: float) -> MatchedP
         gis.append(g_rows[c])
     if not ades:
         empty = np.zeros(0)
-        return MatchedPairs(empty, empty, empty.astype(np.int64), empty.astype(np.int64), int(gt.sample_of.size))
+        return MatchedPairs(
+            empty, empty, empty.astype(np.int64), empty.astype(np.int64), int(gt.sample_of.size)
+        )
     ade, fde = np.concatenate(ades), np.concatenate(fdes)
     rank = np.argsort(ade, kind="stable")
-    return MatchedPairs(ade[rank], fde[rank], np.concatenate(pis)[rank], np.concatenate(gis)[rank], gt.sample_of.size)
+    return MatchedPairs(
+        ade[rank], fde[rank], np.concatenate(pis)[rank], np.concatenate(gis)[rank], gt.sample_of.size
+    )
 
 
 def recall_curve(pairs: MatchedPairs, num_recalls: int) -> np.ndarray:
@@ -272,7 +283,10 @@ def common_levels(pairs_by_method: dict[str, MatchedPairs], num_recalls: int) ->
 
 
 def evaluate_trajectories(
-    gt_table: pa.Table, pred_tables: dict[str, pa.Table], num_recalls: int = 40, max_ade: float = 4.0,
+    gt_table: pa.Table,
+    pred_tables: dict[str, pa.Table],
+    num_recalls: int = 40,
+    max_ade: float = 4.0,
     sources: dict[str, str] | None = None,
 ) -> dict:
     """Evaluate several methods on the same ground truth; returns the report dictionary (JSON-ready).
@@ -288,7 +302,9 @@ def evaluate_trajectories(
     sources = sources or {}
     gt = load_ground_truth(gt_table, sources.get("__gt__", "ground truth"))
     pairs = {
-        name: match_method(gt, load_predictions(table, gt, sources.get(name, f"predictions {name!r}")), max_ade)
+        name: match_method(
+            gt, load_predictions(table, gt, sources.get(name, f"predictions {name!r}")), max_ade
+        )
         for name, table in pred_tables.items()
     }
     num_common = common_levels(pairs, num_recalls)
@@ -306,4 +322,3 @@ def evaluate_trajectories(
             "curve": curve.tolist(),
         }
     return {"common_recall": common_recall, "methods": methods}
-

@@ -9,15 +9,15 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import pyarrow as pa  # noqa: E402
-import pyarrow.parquet as pq  # noqa: E402
-from pydantic import BaseModel, ConfigDict, Field  # noqa: E402
+import matplotlib.pyplot as plt
+import pyarrow as pa
+import pyarrow.parquet as pq
+from pydantic import BaseModel, ConfigDict, Field
 
-from schemas.trajectories import GROUND_TRUTH_FILE, PREDICTIONS_FILE  # noqa: E402
-from stages.core.errors import InputError  # noqa: E402
-from stages.core.store import Artifact, ArtifactStore  # noqa: E402
-from stages.evaluate.trajectory_metrics import evaluate_trajectories  # noqa: E402
+from schemas.trajectories import GROUND_TRUTH_FILE, PREDICTIONS_FILE
+from stages.core.errors import InputError
+from stages.core.store import Artifact, ArtifactStore
+from stages.evaluate.trajectory_metrics import evaluate_trajectories
 
 CODE_VERSION = "1"
 STAGE = "evaluate_trajectories"
@@ -108,7 +108,9 @@ def run_evaluate_trajectories(
         report = evaluate_trajectories(
             gt_art.read_table(GROUND_TRUTH_FILE),
             {n: a.read_table(PREDICTIONS_FILE) for n, a in pred_arts.items()},
-            params.num_recalls, params.max_ade, sources=sources,
+            params.num_recalls,
+            params.max_ade,
+            sources=sources,
         )
         writer.write_json(REPORT_FILE, report)
         writer.write_bytes(PLOT_FILE, plot_ade_over_recall(report))

@@ -112,7 +112,9 @@ def _candidate_pairs(boxes_a: np.ndarray, boxes_b: np.ndarray) -> tuple[np.ndarr
     """Index pairs (i, j) whose circumscribed ground circles overlap: two (P,) int arrays."""
     radius_a = 0.5 * np.hypot(boxes_a[:, 3], boxes_a[:, 4])
     radius_b = 0.5 * np.hypot(boxes_b[:, 3], boxes_b[:, 4])
-    dist2 = (boxes_a[:, None, 0] - boxes_b[None, :, 0]) ** 2 + (boxes_a[:, None, 1] - boxes_b[None, :, 1]) ** 2
+    dist2 = (boxes_a[:, None, 0] - boxes_b[None, :, 0]) ** 2 + (
+        boxes_a[:, None, 1] - boxes_b[None, :, 1]
+    ) ** 2
     return np.nonzero(dist2 < (radius_a[:, None] + radius_b[None, :]) ** 2)
 
 

@@ -172,6 +172,58 @@ def _atan2f(y: np.float32, x: np.float32) -> np.float32:
     return -a if y < 0 else a
 
 
+@numba.njit(inline="always", **_NUMBA_OPTS)
+def _block_pixels(
+    xyz: np.ndarray,
+    rings: np.ndarray,
+    use_rings: bool,
+    start: int,
+    m: int,
+    height: int,
+    width: int,
+    elev_max: np.float32,
+    rows_per_rad: np.float32,
+    xs: np.ndarray,
+    ys: np.ndarray,
+    zs: np.ndarray,
+    pix: np.ndarray,
+    rng: np.ndarray,
+    offset: int,
+) -> None:
+    """Points start..start+m: flat pixel (height * width = dropped) into pix[offset + j], range into rng."""
+    cols_per_rad = np.float32(width / (2.0 * math.pi))
+    dropped = height * width
+    for j in range(m):
+        xs[j] = xyz[start + j, 0]
+        ys[j] = xyz[start + j, 1]
+        zs[j] = xyz[start + j, 2]
+    if use_rings:
+        for j in range(m):
+            x = xs[j]
+            y = ys[j]
+            r = np.sqrt(x * x + y * y + zs[j] * zs[j])
+            col = np.int64((_PI32 - _atan2f(y, x)) * cols_per_rad)
+            col = col - width if col >= width else col
+            row = np.int64(rings[start + j])
+            ok = (row >= 0) & (row < height) & (r > 0) & (r < np.inf)
+            pix[offset + j] = row * width + col if ok else dropped
+            rng[offset + j] = r
+        return
+    for j in range(m):
+        x = xs[j]
+        y = ys[j]
+        z = zs[j]
+        rxy2 = x * x + y * y
+        r = np.sqrt(rxy2 + z * z)
+        col = np.int64((_PI32 - _atan2f(y, x)) * cols_per_rad)
+        col = col - width if col >= width else col
+        rowf = (elev_max - _atan2f(z, np.sqrt(rxy2))) * rows_per_rad
+        row = np.int64(rowf)
+        ok = (rowf >= 0) & (row < height) & (r > 0) & (r < np.inf)
+        pix[offset + j] = row * width + col if ok else dropped
+        rng[offset + j] = r
+
+
 @numba.njit(**_NUMBA_OPTS)
 def _pixels_kernel(
     xyz: np.ndarray,
@@ -185,38 +237,46 @@ def _pixels_kernel(
     rng: np.ndarray,
 ) -> None:
     """Per point: flat pixel index (height * width = dropped) into pix (K,) int64, range into rng (K,)."""
-    n = xyz.shape[0]
-    cols_per_rad = np.float32(width / (2.0 * math.pi))
-    em = np.float32(elev_max)
-    rpr = np.float32(rows_per_rad)
-    dropped = height * width
     xs = np.empty(_BLOCK, np.float32)
     ys = np.empty(_BLOCK, np.float32)
     zs = np.empty(_BLOCK, np.float32)
+    n = xyz.shape[0]
     for start in range(0, n, _BLOCK):
         m = min(_BLOCK, n - start)
+        _block_pixels(
+            xyz, rings, use_rings, start, m, height, width, np.float32(elev_max), np.float32(rows_per_rad),
+            xs, ys, zs, pix, rng, start,
+        )
+
+
+@numba.njit(**_NUMBA_OPTS)
+def _project_kernel(
+    xyz: np.ndarray,
+    rings: np.ndarray,
+    use_rings: bool,
+    height: int,
+    width: int,
+    elev_max: float,
+    rows_per_rad: float,
+    image: np.ndarray,
+) -> None:
+    """Fused projection: per block of points compute pixels, then max-scatter ranges into image (H*W+1,)."""
+    xs = np.empty(_BLOCK, np.float32)
+    ys = np.empty(_BLOCK, np.float32)
+    zs = np.empty(_BLOCK, np.float32)
+    pix = np.empty(_BLOCK, np.int64)
+    rng = np.empty(_BLOCK, np.float32)
+    image[:] = 0.0
+    n = xyz.shape[0]
+    for start in range(0, n, _BLOCK):
+        m = min(_BLOCK, n - start)
+        _block_pixels(
+            xyz, rings, use_rings, start, m, height, width, np.float32(elev_max), np.float32(rows_per_rad),
+            xs, ys, zs, pix, rng, 0,
+        )
         for j in range(m):
-            xs[j] = xyz[start + j, 0]
-            ys[j] = xyz[start + j, 1]
-            zs[j] = xyz[start + j, 2]
-        for j in range(m):
-            x = xs[j]
-            y = ys[j]
-            z = zs[j]
-            rxy2 = x * x + y * y
-            r = np.sqrt(rxy2 + z * z)
-            colf = (_PI32 - _atan2f(y, x)) * cols_per_rad
-            col = np.int64(colf)
-            col = col - width if col >= width else col
-            if use_rings:
-                row = np.int64(rings[start + j])
-                ok = (row >= 0) & (row < height) & (r > 0) & (r < np.inf)
-            else:
-                rowf = (em - _atan2f(z, np.sqrt(rxy2))) * rpr
-                row = np.int64(rowf)
-                ok = (rowf >= 0) & (row < height) & (r > 0) & (r < np.inf)
-            pix[start + j] = row * width + col if ok else dropped
-            rng[start + j] = r
+            p = pix[j]
+            image[p] = max(image[p], rng[j])
 
 
 @numba.njit(**_NUMBA_OPTS)
@@ -226,6 +286,24 @@ def _scatter_max(pix: np.ndarray, rng: np.ndarray, flat: np.ndarray) -> None:
     for i in range(pix.shape[0]):
         p = pix[i]
         flat[p] = max(flat[p], rng[i])
+
+
+@numba.njit(**_NUMBA_OPTS)
+def _unproject_kernel(range_flat: np.ndarray, mask_flat: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+    """Masked pixels (row-major) -> (P,3) float32 points range * ray; dirs (H*W, 3)."""
+    count = 0
+    for p in range(mask_flat.shape[0]):
+        count += mask_flat[p]
+    out = np.empty((count, 3), np.float32)
+    k = 0
+    for p in range(mask_flat.shape[0]):
+        if mask_flat[p]:
+            r = range_flat[p]
+            out[k, 0] = r * dirs[p, 0]
+            out[k, 1] = r * dirs[p, 1]
+            out[k, 2] = r * dirs[p, 2]
+            k += 1
+    return out
 
 
 @numba.njit(**_NUMBA_OPTS)
@@ -357,30 +435,37 @@ def ring_indices(xyz: np.ndarray) -> np.ndarray:
     return out
 
 
+def _kernel_args(
+    xyz: np.ndarray, spec: RangeMapSpec, rings: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray, bool, int, int, float, float]:
+    """Validated points and the scalar arguments shared by the projection kernels."""
+    pts = _as_points(xyz)
+    use_rings = spec.mode == "ring"
+    if use_rings:
+        rings = ring_indices(pts) if rings is None else np.ascontiguousarray(rings)
+        if rings.shape != (pts.shape[0],) or rings.dtype.kind not in "iu":
+            raise InputError(f"rings must be an integer array of shape ({pts.shape[0]},), got {rings.dtype} {rings.shape}")
+    else:
+        rings = np.zeros(0, dtype=np.int32)
+    rows_per_rad = spec.height / math.radians(spec.elev_max_deg - spec.elev_min_deg)
+    return pts, rings, use_rings, spec.height, spec.width, math.radians(spec.elev_max_deg), rows_per_rad
+
+
 def pixel_indices(
     xyz: np.ndarray, spec: RangeMapSpec, rings: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Per-point pixel of the projection.
+    """Per-point pixel of the projection (after the ring-mode collision shifts).
 
     Returns:
         flat (K,) int64 pixel index row * W + col, or H * W for a point that falls outside the grid
-        (outside the FOV, ring >= H, zero or non-finite range); range (K,) float32 metres.
+        (outside the FOV, ring >= H, zero or non-finite range, or dropped by the ring assignment);
+        range (K,) float32 metres.
     """
-    pts = _as_points(xyz)
-    n = pts.shape[0]
-    use_rings = spec.mode == "ring"
-    if use_rings:
-        rings = ring_indices(pts) if rings is None else np.ascontiguousarray(rings, dtype=np.int64)
-        if rings.shape != (n,):
-            raise InputError(f"rings must have shape ({n},), got {rings.shape}")
-    else:
-        rings = np.zeros(0, dtype=np.int64)
-    rows_per_rad = spec.height / math.radians(spec.elev_max_deg - spec.elev_min_deg)
+    args = _kernel_args(xyz, spec, rings)
+    n = args[0].shape[0]
     flat = np.empty(n, dtype=np.int64)
     rng = np.empty(n, dtype=np.float32)
-    _pixels_kernel(
-        pts, rings, use_rings, spec.height, spec.width, math.radians(spec.elev_max_deg), rows_per_rad, flat, rng
-    )
+    _pixels_kernel(*args, flat, rng)
     if spec.ring_max_shift:
         flat = _ring_assign(flat, rng, spec.height, spec.width, spec.ring_max_shift)
     return flat, rng
@@ -398,9 +483,12 @@ def project(
     Returns:
         range (H, W) float32 metres (0 = empty) and mask (H, W) bool (True = a point landed there).
     """
-    flat, rng = pixel_indices(xyz, spec, rings)
     image = np.empty(spec.height * spec.width + 1, dtype=np.float32)
-    _scatter_max(flat, rng, image)
+    if spec.ring_max_shift:
+        flat, rng = pixel_indices(xyz, spec, rings)
+        _scatter_max(flat, rng, image)
+    else:
+        _project_kernel(*_kernel_args(xyz, spec, rings), image)
     range_map = image[:-1].reshape(spec.height, spec.width)
     return range_map, range_map > 0
 
@@ -446,7 +534,8 @@ def unproject(range_map: np.ndarray, mask: np.ndarray | None, spec: RangeMapSpec
     mask = range_map > 0 if mask is None else np.asarray(mask, dtype=bool)
     if mask.shape != expected:
         raise InputError(f"mask has shape {mask.shape}, spec {spec.name!r} expects {expected}")
-    return direction_table(spec)[mask] * range_map[mask][:, None]
+    dirs = direction_table(spec).reshape(-1, 3)
+    return _unproject_kernel(np.ascontiguousarray(range_map).reshape(-1), np.ascontiguousarray(mask).reshape(-1), dirs)
 
 
 def unproject_torch(range_map: torch.Tensor, spec: RangeMapSpec) -> torch.Tensor:
@@ -454,14 +543,19 @@ def unproject_torch(range_map: torch.Tensor, spec: RangeMapSpec) -> torch.Tensor
 
     Every pixel is converted (empty ones give the origin); apply the mask downstream.
     """
-    import torch
-
     if tuple(range_map.shape[-2:]) != (spec.height, spec.width):
         raise InputError(
             f"range tensor has shape {tuple(range_map.shape)}, spec {spec.name!r} expects (B, {spec.height}, {spec.width})"
         )
-    dirs = torch.from_numpy(np.array(direction_table(spec))).to(device=range_map.device, dtype=range_map.dtype)
-    return range_map.unsqueeze(-1) * dirs
+    return range_map.unsqueeze(-1) * _torch_directions(spec, range_map.device, range_map.dtype)
+
+
+@lru_cache(maxsize=32)
+def _torch_directions(spec: RangeMapSpec, device: torch.device, dtype: torch.dtype) -> torch.Tensor:
+    """`direction_table` as a tensor on `device`, cached so a training step does not copy it again."""
+    import torch
+
+    return torch.from_numpy(np.array(direction_table(spec))).to(device=device, dtype=dtype)
 
 
 def estimate_row_elevations(scans: list[np.ndarray], num_rows: int) -> np.ndarray:

@@ -13,8 +13,8 @@ import numpy as np
 
 from stages.geometry.poses import (
     imu_poses_to_velo,
-    latlon_to_mercator,
     lat_to_scale,
+    latlon_to_mercator,
     mercator_to_latlon,
     poses_to_oxts_fields,
     rpy_to_rotation,
@@ -176,20 +176,23 @@ def _truncation(center_velo: np.ndarray) -> np.ndarray:
     return np.where(center_velo[:, 0] <= 0.0, 99, np.where(bearing < np.deg2rad(40.0), 0, 2))
 
 
-def drive_tracklets(world: World, sensor: SensorProfile, blocked: np.ndarray) -> list[Tracklet]:
-    """KITTI tracklets of every labelled object whose centre comes within the sensor's range.
+def drive_tracklets(world: World, sensor: SensorProfile, blocked: np.ndarray, points: np.ndarray) -> list[Tracklet]:
+    """KITTI tracklets of every labelled object the sensor sees within its range.
 
-    A tracklet spans the first to the last frame in range; boxes are in each frame's Velodyne frame with the
-    translation at the box bottom (KITTI convention). `blocked` (F, objects) are occluded ray fractions.
+    An object's tracklet spans the first to the last frame where its centre is within the sensor's range and
+    at least one of its surface points was recorded (frames in between are labelled too, occluded or not);
+    objects never seen are not labelled. Boxes are in each frame's Velodyne frame with the translation at
+    the box bottom (KITTI convention). `blocked` (F, objects) are occluded ray fractions, `points`
+    (F, objects) the number of recorded points of each object.
     """
     tracklets = []
     inv = np.linalg.inv(world.velo_poses)
     for obj in labelled_objects(world):
         local = np.einsum("fij,fj->fi", inv[:, :3, :3], obj.centers) + inv[:, :3, 3]
-        in_range = np.flatnonzero(np.hypot(local[:, 0], local[:, 1]) <= sensor.max_range)
-        if len(in_range) == 0:
+        seen = np.flatnonzero((np.hypot(local[:, 0], local[:, 1]) <= sensor.max_range) & (points[:, obj.track_id] > 0))
+        if len(seen) == 0:
             continue
-        f0, f1 = int(in_range[0]), int(in_range[-1]) + 1
+        f0, f1 = int(seen[0]), int(seen[-1]) + 1
         heading = np.c_[np.cos(obj.yaws), np.sin(obj.yaws), np.zeros(len(obj.yaws))]
         heading_local = np.einsum("fij,fj->fi", inv[:, :3, :3], heading)
         yaw_local = np.arctan2(heading_local[:, 1], heading_local[:, 0])
@@ -257,11 +260,15 @@ def simulate_drive(params: SimulateParams, number: int) -> Drive:
     sensor = params.sensor
     noise_rng = np.random.default_rng(drive_seed(params.seed, number).spawn(3)[2])
     dirs = ray_directions(sensor.elevations_deg, sensor.azimuth_steps)
-    scans, blocked = [], []
+    n_objects = len(world.traffic.agents) - 1 + len(world.static.parked)
+    scans, blocked, counts = [], [], []
     for frame in range(len(world.times)):
-        points, _, frac = render_scan(world, frame, sensor, noise_rng, dirs)
+        points, owner, frac = render_scan(world, frame, sensor, noise_rng, dirs)
         scans.append(points)
         blocked.append(frac)
-    tracklets = drive_tracklets(world, sensor, np.array(blocked).reshape(len(world.times), -1))
+        counts.append(np.bincount(owner[owner >= 0], minlength=n_objects))
+    frames = len(world.times)
+    tracklets = drive_tracklets(world, sensor, np.array(blocked).reshape(frames, -1),
+                                np.array(counts).reshape(frames, -1))
     return Drive(world=world, scans=scans, oxts=oxts_packets(world, params), tracklets=tracklets,
                  start=drive_start_time(params, number))

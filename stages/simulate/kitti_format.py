@@ -108,7 +108,7 @@ def format_timestamps(start: datetime, seconds: np.ndarray) -> str:
     """KITTI timestamps file text: one `YYYY-MM-DD HH:MM:SS.nnnnnnnnn` line per time (seconds after `start`)."""
     lines = []
     for t in seconds:
-        ns = int(round(float(t) * 1e9))
+        ns = round(float(t) * 1e9)
         stamp = start + timedelta(microseconds=ns // 1000)
         lines.append(stamp.strftime("%Y-%m-%d %H:%M:%S.") + f"{stamp.microsecond:06d}{ns % 1000:03d}")
     return "\n".join(lines) + "\n"

@@ -233,7 +233,7 @@ def _cast(origin, dirs, kinds, params, fp, ground_z, t_best, hit, touched):
 
 
 def cast_scan(prims: Primitives, pose: np.ndarray, sensor_dirs: np.ndarray, elevations_deg: np.ndarray,
-              max_range: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+              max_range: float, cull: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Cast every ray of one scan.
 
     Args:
@@ -242,6 +242,7 @@ def cast_scan(prims: Primitives, pose: np.ndarray, sensor_dirs: np.ndarray, elev
         sensor_dirs: (H,W,3) unit ray directions in the sensor frame (`ray_directions`).
         elevations_deg: (H,) laser elevations, top first (must match sensor_dirs).
         max_range: rays are only tested against primitives that may lie within this distance (metres).
+        cull: test each primitive only against the rays of its footprint (False: against every ray; for tests).
     Returns:
         ranges (H,W) float64 metres to the nearest surface (inf where nothing is hit) and
         hit ids (H,W) int32: primitive index, GROUND_HIT or NO_HIT, and
@@ -250,7 +251,10 @@ def cast_scan(prims: Primitives, pose: np.ndarray, sensor_dirs: np.ndarray, elev
     rotation, origin = pose[:3, :3], np.ascontiguousarray(pose[:3, 3])
     n_rings, n_cols, _ = sensor_dirs.shape
     dirs = np.ascontiguousarray(sensor_dirs @ rotation.T)
-    fp = footprints(prims, rotation, origin, elevations_deg, n_cols, max_range)
+    if cull:
+        fp = footprints(prims, rotation, origin, elevations_deg, n_cols, max_range)
+    else:
+        fp = np.tile(np.array([0, n_rings - 1, 0, n_cols - 1], dtype=np.int64), (len(prims), 1))
     t_best = np.full((n_rings, n_cols), np.inf)
     hit = np.full((n_rings, n_cols), NO_HIT, dtype=np.int32)
     touched = np.zeros(len(prims), dtype=np.int64)

@@ -177,7 +177,7 @@ def plan_route(streets: StreetParams, rng: np.random.Generator, start: tuple[int
         turn = int(rng.choice(np.array(turns), p=np.array(weights) / sum(weights)))
         u_node = u_block_start + block  # the target junction's u along the current leg
         needed = lanes - 1 if turn == -1 else 0 if turn == 1 else None
-        current_lane = int(round(offset / streets.lane_width - 0.5))
+        current_lane = round(offset / streets.lane_width - 0.5)
         if needed is None and lanes > 1 and rng.random() < lane_change_probability:
             needed = 1 - current_lane if lanes == 2 else int(rng.integers(lanes))
         change_room = (block_u0 + 15.0, u_node - 25.0 - LANE_CHANGE_LENGTH)

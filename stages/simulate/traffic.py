@@ -40,13 +40,15 @@ PITCH_PER_ACCEL, ROLL_PER_ACCEL, BODY_TIME_CONSTANT = 0.006, 0.006, 0.3
 @dataclass(frozen=True)
 class Agent:
     """A moving traffic participant: category `Car` or `Pedestrian`, size (l, w, h) metres, its path, its
-    cruise speed (m/s), its start arc length s0 on the path, the height of the surface it stands on."""
+    cruise speed (m/s), its start arc length s0 on the path and start speed v0 (m/s, capped by the path's
+    speed limit), the height of the surface it stands on, its reflectivity."""
 
     category: str
     size: np.ndarray
     path: Path
     cruise: float
     s0: float
+    v0: float
     base_z: float
     reflectivity: float
 
@@ -131,7 +133,7 @@ def _simulate_cars(streets: StreetParams, cars: list[Agent], schedules: list[tup
     s = np.array([c.s0 for c in cars], dtype=np.float64)
     v = np.zeros(n)
     for i, c in enumerate(cars):
-        v[i] = min(c.cruise, float(np.interp(c.s0, c.path.s, c.path.speed_limit(c.cruise))))
+        v[i] = min(c.v0, float(np.interp(c.s0, c.path.s, c.path.speed_limit(c.cruise))))
     limits = [c.path.speed_limit(c.cruise * 1.1) for c in cars]
     spans = [_junction_spans(streets, c.path) for c in cars]
     length = np.array([c.size[0] for c in cars])
@@ -239,7 +241,8 @@ def _spawn_car(streets: StreetParams, traffic: TrafficParams, rng: np.random.Gen
         return None
     lane = int(rng.integers(streets.lanes_per_direction))
     path = plan_route(streets, rng, node, direction, u, lane, length, traffic.lane_change_probability)
-    return Agent("Car", sample_car_size(rng), path, cruise, 0.0, 0.0, float(rng.uniform(0.3, 0.9)))
+    return Agent("Car", sample_car_size(rng), path, cruise, 0.0, cruise * float(rng.uniform(0.6, 1.0)), 0.0,
+                 float(rng.uniform(0.3, 0.9)))
 
 
 def _spawn_pedestrian(streets: StreetParams, traffic: TrafficParams, rng: np.random.Generator,
@@ -265,7 +268,7 @@ def _spawn_pedestrian(streets: StreetParams, traffic: TrafficParams, rng: np.ran
     size = np.array([2 * radius, 2 * radius, rng.uniform(1.5, 1.9)])
     s0 = float(rng.uniform(0.0, 0.6 * path.length))
     speed = float(rng.uniform(*traffic.pedestrian_speed))
-    return Agent("Pedestrian", size, path, speed, s0, streets.curb_height, float(rng.uniform(0.3, 0.5)))
+    return Agent("Pedestrian", size, path, speed, s0, 0.0, streets.curb_height, float(rng.uniform(0.3, 0.5)))
 
 
 def rect_overlap(c1: np.ndarray, yaw1: np.ndarray, half1: np.ndarray, c2: np.ndarray, yaw2: np.ndarray,
@@ -338,7 +341,7 @@ def simulate_traffic(streets: StreetParams, traffic: TrafficParams, rng: np.rand
     ego_cruise = float(rng.uniform(*traffic.ego_speed))
     near = ego_path.xy[:: max(1, len(ego_path.xy) // 200)]
     route_length = traffic.car_speed[1] * 1.1 * duration + 60.0
-    agents = [Agent("Car", EGO_SIZE, ego_path, ego_cruise, 0.0, 0.0, 0.0)]
+    agents = [Agent("Car", EGO_SIZE, ego_path, ego_cruise, 0.0, 0.6 * ego_cruise, 0.0, 0.0)]
     for _ in range(traffic.moving_cars * 20):
         if sum(a.category == "Car" for a in agents) > traffic.moving_cars:
             break

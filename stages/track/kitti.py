@@ -143,7 +143,12 @@ def velo_to_camera(boxes: np.ndarray, calib: KittiCalib) -> np.ndarray:
 
 
 def format_result_line(
-    frame: int, track_id: int, type_name: str, alpha: float, bbox2d: np.ndarray, camera_box: np.ndarray,
+    frame: int,
+    track_id: int,
+    type_name: str,
+    alpha: float,
+    bbox2d: np.ndarray,
+    camera_box: np.ndarray,
     score: float,
 ) -> str:
     """One KITTI tracking result line: frame id type 0 0 alpha x1 y1 x2 y2 h w l x y z ry score."""

@@ -67,7 +67,9 @@ def track_sequence(
     )
 
 
-def track_boxes_table(detections: pa.Table, config: TrackerConfig, categories: list[str] | None = None) -> pa.Table:
+def track_boxes_table(
+    detections: pa.Table, config: TrackerConfig, categories: list[str] | None = None
+) -> pa.Table:
     """Track a `boxes` table of detections (any track_id) -> `boxes` table with track ids.
 
     Each (sequence, category) is tracked on its own over its frames min..max; ids are unique within a
@@ -118,7 +120,9 @@ def _rows_to_table(parts: list[tuple[str, str, TrackRows, int]]) -> pa.Table:
 
 
 def track_kitti_sequence(
-    detections: kitti.KittiDetections, calib: kitti.KittiCalib, config: TrackerConfig,
+    detections: kitti.KittiDetections,
+    calib: kitti.KittiCalib,
+    config: TrackerConfig,
     categories: list[str] | None = None,
 ) -> list[str]:
     """Track one sequence of KITTI detections -> KITTI tracking result lines, sorted by frame.
@@ -126,7 +130,9 @@ def track_kitti_sequence(
     Tracking runs in the Velodyne frame (3D IoU about +z); each reported track carries the 2D box and
     alpha of the detection it was last updated with. Ids are unique across categories.
     """
-    velo = kitti.camera_to_velo(detections.camera_boxes, calib) if detections.frames.size else np.zeros((0, 7))
+    velo = (
+        kitti.camera_to_velo(detections.camera_boxes, calib) if detections.frames.size else np.zeros((0, 7))
+    )
     extra = np.c_[detections.bbox2d, detections.alpha]
     span = (0, int(detections.frames.max())) if detections.frames.size else (0, -1)
     wanted = sorted(set(detections.types)) if categories is None else categories
@@ -134,12 +140,19 @@ def track_kitti_sequence(
     id_offset = 0
     for cat in wanted:
         sel = detections.types == cat
-        rows = track_sequence(detections.frames[sel], velo[sel], detections.scores[sel], config, extra[sel], span)
+        rows = track_sequence(
+            detections.frames[sel], velo[sel], detections.scores[sel], config, extra[sel], span
+        )
         cam = kitti.velo_to_camera(rows.boxes, calib)
         for k in range(rows.ids.size):
             line = kitti.format_result_line(
-                int(rows.frames[k]), int(rows.ids[k] + id_offset), cat, rows.extra[k, 4],
-                rows.extra[k, :4], cam[k], rows.scores[k],
+                int(rows.frames[k]),
+                int(rows.ids[k] + id_offset),
+                cat,
+                rows.extra[k, 4],
+                rows.extra[k, :4],
+                cam[k],
+                rows.scores[k],
             )
             lines.append((int(rows.frames[k]), line))
         id_offset += int(rows.ids.max()) if rows.ids.size else 0
@@ -148,7 +161,10 @@ def track_kitti_sequence(
 
 
 def track_kitti_folder(
-    detections_dir: str | Path, calib_dir: str | Path, out_dir: str | Path, config: TrackerConfig,
+    detections_dir: str | Path,
+    calib_dir: str | Path,
+    out_dir: str | Path,
+    config: TrackerConfig,
     categories: list[str] | None = None,
 ) -> list[Path]:
     """Track every `<seq>.txt` in `detections_dir` with `calib_dir/<seq>.txt`; write `out_dir/<seq>.txt`."""

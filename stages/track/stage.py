@@ -14,6 +14,7 @@ explicitly labelled oracle upper bound, from the ground-truth boxes themselves.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -53,7 +54,7 @@ class TrackParams(StageParams):
     """N: future frames of each sample (ground-truth trajectories)."""
     stride: int = Field(1, ge=1)
     """A sample starts every `stride` frames."""
-    categories: list[str] = ["Car"]
+    categories: tuple[str, ...] = ("Car",)
     """Object categories tracked and evaluated (the paper: cars only)."""
     detections: Literal["artifact", "kitti-tracking", "oracle"] = "artifact"
     """Where detections come from: a detections artifact, KITTI tracking files, or GT boxes (oracle)."""
@@ -61,7 +62,10 @@ class TrackParams(StageParams):
     """Folder of KITTI detection files <name>.txt (detections = "kitti-tracking")."""
     kitti_calib_dir: str | None = None
     """Folder of KITTI calib files <name>.txt (detections = "kitti-tracking")."""
-    kitti_names: dict[str, str] = {}
+    kitti_labels_dir: str | None = None
+    """Folder of KITTI tracking label files <name>.txt used as ground truth instead of the dataset's
+    boxes (needs kitti_calib_dir); also what the oracle then tracks."""
+    kitti_names: dict[str, str] = Field(default_factory=dict)
     """Dataset sequence -> KITTI file stem; sequences not listed use their own name."""
     tracker: TrackerConfig = TrackerConfig()
 
@@ -98,19 +102,38 @@ def track_window(dets: BoxSet, seq: SequenceData, window: Window, params: TrackP
         for step, out in history:
             keep = np.isin(out.ids, list(alive))
             n = int(keep.sum())
-            parts.append((out.ids[keep] + id_offset, np.full(n, step), np.full(n, cat, dtype=object),
-                          out.boxes[keep], out.scores[keep], out.matched[keep]))
+            parts.append(
+                (
+                    out.ids[keep] + id_offset,
+                    np.full(n, step),
+                    np.full(n, cat, dtype=object),
+                    out.boxes[keep],
+                    out.scores[keep],
+                    out.matched[keep],
+                )
+            )
         id_offset += tracker.ids_issued
     if not parts:
-        return SampleTracks(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, dtype=object),
-                            np.zeros((0, 7)), np.zeros(0), np.zeros(0, bool))
+        return SampleTracks(
+            np.zeros(0, np.int64),
+            np.zeros(0, np.int64),
+            np.zeros(0, dtype=object),
+            np.zeros((0, 7)),
+            np.zeros(0),
+            np.zeros(0, bool),
+        )
     cols = [np.concatenate(c) for c in zip(*parts)]
     return SampleTracks(*cols)
 
 
-def gt_future(seq: SequenceData, window: Window, categories: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """GT future of the objects present at the origin: (track_ids (R,), steps (R,) 1..N, xy (R, 2) origin frame)."""
-    gt = seq.boxes.select(np.isin(seq.boxes.categories, categories))
+def gt_future(
+    gt: BoxSet, seq: SequenceData, window: Window, categories: Sequence[str]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """GT future of the objects present at the origin: (track_ids (R,), steps (R,) 1..N, xy (R, 2) origin frame).
+
+    `gt` holds the sequence's ground-truth boxes (sensor frame of each frame).
+    """
+    gt = gt.select(np.isin(gt.categories, categories))
     at_origin = gt.track_ids[gt.frames == seq.frames[window.origin_row]]
     future_frames = seq.frames[list(window.future_rows)]
     fut = gt.select(np.isin(gt.track_ids, at_origin) & np.isin(gt.frames, future_frames))
@@ -120,32 +143,55 @@ def gt_future(seq: SequenceData, window: Window, categories: list[str]) -> tuple
     return fut.track_ids, steps, moved[:, :2]
 
 
+def _kitti_file(
+    folder: str | None, seq: SequenceData, params: TrackParams, what: str
+) -> tuple[Path, kitti.KittiCalib]:
+    """Path of a sequence's KITTI file in `folder` and its calibration; InputError when missing."""
+    if not folder or not params.kitti_calib_dir:
+        raise InputError(f"{what} from KITTI files needs its folder and kitti_calib_dir")
+    stem = params.kitti_names.get(seq.name, seq.name)
+    path = Path(folder) / f"{stem}.txt"
+    if not path.is_file():
+        raise InputError(f"{path}: no KITTI {what} file for sequence {seq.name!r}")
+    return path, kitti.read_calib(Path(params.kitti_calib_dir) / f"{stem}.txt")
+
+
 def _kitti_detections(seq: SequenceData, params: TrackParams) -> BoxSet:
     """Detections of one sequence from KITTI tracking files, moved into the Velodyne frame via calib."""
-    if not params.kitti_detections_dir or not params.kitti_calib_dir:
-        raise InputError("detections='kitti-tracking' needs kitti_detections_dir and kitti_calib_dir")
-    stem = params.kitti_names.get(seq.name, seq.name)
-    path = Path(params.kitti_detections_dir) / f"{stem}.txt"
-    if not path.is_file():
-        raise InputError(f"{path}: no KITTI detection file for sequence {seq.name!r}")
+    path, calib = _kitti_file(params.kitti_detections_dir, seq, params, "detections")
     det = kitti.read_detections(path)
-    calib = kitti.read_calib(Path(params.kitti_calib_dir) / f"{stem}.txt")
-    boxes = kitti.camera_to_velo(det.camera_boxes, calib) if det.frames.size else np.zeros((0, 7))
-    return BoxSet(det.frames, np.full(det.frames.size, -1, np.int64), det.types.astype(str), boxes, det.scores)
+    boxes = kitti.camera_to_velo(det.camera_boxes, calib)
+    return BoxSet(
+        det.frames, np.full(det.frames.size, -1, np.int64), det.types.astype(str), boxes, det.scores
+    )
+
+
+def _ground_truth(seq: SequenceData, params: TrackParams) -> BoxSet:
+    """GT boxes of a sequence: the dataset's boxes, or KITTI tracking labels when kitti_labels_dir is set."""
+    if params.kitti_labels_dir is None:
+        return seq.boxes
+    path, calib = _kitti_file(params.kitti_labels_dir, seq, params, "labels")
+    labels = kitti.read_tracks(path)
+    boxes = kitti.camera_to_velo(labels.camera_boxes, calib)
+    return BoxSet(labels.frames, labels.track_ids, labels.types.astype(str), boxes, labels.scores)
 
 
 def _detection_source(store: ArtifactStore, params: TrackParams, detections_version: str | None):
     """(label, function sequence -> BoxSet of its detections) for the configured detection source."""
     if params.detections == "oracle":
-        return ORACLE_LABEL, lambda seq: seq.boxes
+        return ORACLE_LABEL, lambda seq: _ground_truth(seq, params)
     if params.detections == "kitti-tracking":
-        return f"kitti-tracking files in {params.kitti_detections_dir}", lambda seq: _kitti_detections(seq, params)
+        return f"kitti-tracking files in {params.kitti_detections_dir}", lambda seq: _kitti_detections(
+            seq, params
+        )
     if detections_version is None:
         raise InputError("detections='artifact' needs a detections artifact version")
     art = store.get(detections_version)
     name = next((f for f in DETECTION_FILES if f in art.files), None)
     if name is None:
-        raise InputError(f"detections artifact {art.version} has none of {DETECTION_FILES} (files: {art.files})")
+        raise InputError(
+            f"detections artifact {art.version} has none of {DETECTION_FILES} (files: {art.files})"
+        )
     by_seq = boxes_from_table(art.read_table(name))
     return f"detections artifact {art.stage}/{art.version}", lambda seq: by_seq.get(seq.name, empty_boxes())
 
@@ -157,22 +203,24 @@ def run_track(
     if params.detections == "artifact" and detections_version is None:
         raise InputError("detections='artifact' needs a detections artifact version")
     inputs = [dataset_version] + ([detections_version] if params.detections == "artifact" else [])
-    extra = None
-    if params.detections == "kitti-tracking" and params.kitti_detections_dir:
-        extra = _folder_fingerprint(Path(params.kitti_detections_dir))
+    folders = [params.kitti_labels_dir, params.kitti_calib_dir]
+    if params.detections == "kitti-tracking":
+        folders.append(params.kitti_detections_dir)
+    extra = "|".join(_folder_fingerprint(Path(f)) for f in folders if f) or None
 
     def build(writer: ArtifactWriter) -> None:
         label, detections_of = _detection_source(store, params, detections_version)
         sequences = load_dataset(store, dataset_version)
         tracks, gts, num_samples = [], [], 0
         for seq in sequences:
-            dets = detections_of(seq)
-            windows = find_windows(seq.name, seq.frames, seq.timestamps, params.past_frames,
-                                   params.future_frames, params.stride)
+            dets, gt = detections_of(seq), _ground_truth(seq, params)
+            windows = find_windows(
+                seq.name, seq.frames, seq.timestamps, params.past_frames, params.future_frames, params.stride
+            )
             for window in tqdm(windows, desc=f"track {seq.name}", unit="sample", leave=False):
                 sample = sample_name(seq.name, int(seq.frames[window.origin_row]))
                 tracks.append((sample, track_window(dets, seq, window, params)))
-                gts.append((sample, *gt_future(seq, window, params.categories)))
+                gts.append((sample, *gt_future(gt, seq, window, params.categories)))
                 num_samples += 1
         writer.write_table(PAST_TRACKS_FILE, _tracks_table(tracks, params.past_frames))
         writer.write_table(GROUND_TRUTH_FILE, _gt_table(gts, params.future_frames))
@@ -187,18 +235,33 @@ def run_track(
 def _folder_fingerprint(folder: Path) -> str:
     """Names, sizes and modification times of the *.txt files of a folder (cache key of raw inputs)."""
     if not folder.is_dir():
-        raise InputError(f"{folder}: KITTI detections folder not found")
-    return ";".join(f"{p.name}:{p.stat().st_size}:{p.stat().st_mtime_ns}" for p in sorted(folder.glob("*.txt")))
+        raise InputError(f"{folder}: KITTI folder not found")
+    return ";".join(
+        f"{p.name}:{p.stat().st_size}:{p.stat().st_mtime_ns}" for p in sorted(folder.glob("*.txt"))
+    )
 
 
 def _tracks_table(tracks: list[tuple[str, SampleTracks]], num_past: int):
     """Concatenate per-sample tracker outputs into one past-tracks table."""
     samples = [s for s, t in tracks for _ in range(t.track_ids.size)]
-    cat = lambda name, empty: np.concatenate([getattr(t, name) for _, t in tracks]) if tracks else empty  # noqa: E731
+    empty = SampleTracks(
+        np.zeros(0, np.int64),
+        np.zeros(0, np.int64),
+        np.zeros(0, dtype=object),
+        np.zeros((0, 7)),
+        np.zeros(0),
+        np.zeros(0, bool),
+    )
+    parts = [t for _, t in tracks] + [empty]
     return past_tracks_table(
-        num_past, samples, cat("track_ids", np.zeros(0)), cat("steps", np.zeros(0)),
-        list(cat("categories", np.zeros(0))), cat("boxes", np.zeros((0, 7))), cat("scores", np.zeros(0)),
-        cat("observed", np.zeros(0, bool)),
+        num_past,
+        samples,
+        np.concatenate([t.track_ids for t in parts]),
+        np.concatenate([t.steps for t in parts]),
+        list(np.concatenate([t.categories for t in parts])),
+        np.concatenate([t.boxes for t in parts]),
+        np.concatenate([t.scores for t in parts]),
+        np.concatenate([t.observed for t in parts]),
     )
 
 
@@ -208,6 +271,9 @@ def _gt_table(gts: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]], num_ste
     if not samples:
         raise InputError("no ground-truth trajectories in any sample (check categories and window lengths)")
     return trajectories_table(
-        num_steps, samples, np.concatenate([g[1] for g in gts]), np.concatenate([g[2] for g in gts]),
+        num_steps,
+        samples,
+        np.concatenate([g[1] for g in gts]),
+        np.concatenate([g[2] for g in gts]),
         np.concatenate([g[3] for g in gts]),
     )

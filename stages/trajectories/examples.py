@@ -5,6 +5,8 @@ Positions are metres in the sensor frame of each sample's origin frame (the last
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import pyarrow as pa
 
@@ -15,7 +17,7 @@ from stages.trajectories.forecasters import fill_past
 
 
 def gt_examples(
-    sequences: list[SequenceData], past: int, future: int, stride: int, categories: list[str]
+    sequences: list[SequenceData], past: int, future: int, stride: int, categories: Sequence[str]
 ) -> tuple[np.ndarray, np.ndarray]:
     """Training examples from GT tracks: past (E, M, 2) filled and future (E, N, 2), origin frame.
 
@@ -31,11 +33,14 @@ def gt_examples(
             ids = np.unique(here.track_ids[here.frames == frames[past - 1]])
             if ids.size == 0:
                 continue
-            moved = boxes_to_frame(here.boxes, seq.poses[np.searchsorted(seq.frames, here.frames)],
-                                   seq.poses[window.origin_row])
+            moved = boxes_to_frame(
+                here.boxes, seq.poses[np.searchsorted(seq.frames, here.frames)], seq.poses[window.origin_row]
+            )
             sel = np.isin(here.track_ids, ids)
             xy = np.full((ids.size, past + future, 2), np.nan)
-            xy[np.searchsorted(ids, here.track_ids[sel]), np.searchsorted(frames, here.frames[sel])] = moved[sel, :2]
+            xy[np.searchsorted(ids, here.track_ids[sel]), np.searchsorted(frames, here.frames[sel])] = moved[
+                sel, :2
+            ]
             valid = ~np.isnan(xy[..., 0])
             complete = valid[:, past:].all(axis=1)
             if complete.any():
@@ -46,7 +51,9 @@ def gt_examples(
     return np.concatenate(pasts), np.concatenate(futures)
 
 
-def past_tracks_arrays(table: pa.Table, num_past: int) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray]:
+def past_tracks_arrays(
+    table: pa.Table, num_past: int
+) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray]:
     """Tracks of a past-tracks table -> (samples (T,), track_ids (T,), xy (T, M, 2), valid (T, M)).
 
     `valid` marks the past frames where the tracker reported the track (step -(M-1)..0 -> index 0..M-1).

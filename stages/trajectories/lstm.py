@@ -80,7 +80,9 @@ class TrajectoryLSTM(nn.Module):
             steps.append(step)
         return past[:, -1:, :] + torch.cumsum(torch.stack(steps, dim=1), dim=1)
 
-    def sample(self, past: torch.Tensor, num_samples: int, generator: torch.Generator | None = None) -> torch.Tensor:
+    def sample(
+        self, past: torch.Tensor, num_samples: int, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
         """K forecasts of past (B, M, 2) -> (B, K, N, 2); deterministic models repeat one forecast."""
         if not self.config.noise_dim:
             return self(past)[:, None].expand(-1, num_samples, -1, -1)
@@ -90,7 +92,9 @@ class TrajectoryLSTM(nn.Module):
         return self(rep, noise).reshape(batch, num_samples, self.config.future_frames, 2)
 
 
-def _rotate(past: torch.Tensor, future: torch.Tensor, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+def _rotate(
+    past: torch.Tensor, future: torch.Tensor, gen: torch.Generator
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Rotate each example (B, *, 2) about its origin position by a random angle."""
     theta = torch.rand(past.shape[0], generator=gen, dtype=past.dtype) * 2 * np.pi
     c, s = torch.cos(theta), torch.sin(theta)
@@ -99,8 +103,13 @@ def _rotate(past: torch.Tensor, future: torch.Tensor, gen: torch.Generator) -> t
     return (past - origin) @ rot.transpose(1, 2) + origin, (future - origin) @ rot.transpose(1, 2) + origin
 
 
-def variety_ade(model: TrajectoryLSTM, past: torch.Tensor, future: torch.Tensor, draws: int,
-                generator: torch.Generator | None = None) -> torch.Tensor:
+def variety_ade(
+    model: TrajectoryLSTM,
+    past: torch.Tensor,
+    future: torch.Tensor,
+    draws: int,
+    generator: torch.Generator | None = None,
+) -> torch.Tensor:
     """Mean over examples of the best-of-`draws` ADE (metres): past (B, M, 2), future (B, N, 2)."""
     pred = model.sample(past, draws, generator)  # (B, K, N, 2)
     ade = torch.linalg.norm(pred - future[:, None], dim=-1).mean(dim=-1)  # (B, K)
@@ -121,7 +130,7 @@ def train_lstm(
     data_p = torch.as_tensor(past, dtype=torch.float32)
     data_f = torch.as_tensor(future, dtype=torch.float32)
     perm = torch.randperm(data_p.shape[0], generator=gen)
-    num_val = int(round(train.val_fraction * data_p.shape[0]))
+    num_val = round(train.val_fraction * data_p.shape[0])
     val_idx, train_idx = perm[:num_val], perm[num_val:]
     model = TrajectoryLSTM(config)
     opt = torch.optim.Adam(model.parameters(), lr=train.lr)
@@ -140,13 +149,15 @@ def train_lstm(
             opt.zero_grad()
             loss.backward()
             opt.step()
-            total += float(loss) * idx.numel()
+            total += loss.item() * idx.numel()
             count += idx.numel()
         history["train_ade"].append(total / max(count, 1))
         if num_val:
             model.eval()
             with torch.no_grad():
-                history["val_ade"].append(float(variety_ade(model, data_p[val_idx], data_f[val_idx], draws, gen)))
+                history["val_ade"].append(
+                    float(variety_ade(model, data_p[val_idx], data_f[val_idx], draws, gen))
+                )
     model.eval()
     return model, history
 
@@ -154,7 +165,9 @@ def train_lstm(
 def lstm_forecast(model: TrajectoryLSTM, past: np.ndarray, num_samples: int, seed: int = 0) -> np.ndarray:
     """Forecast filled past tracks (T, M, 2) metres -> (T, K, N, 2) float64 metres."""
     if past.shape[1] != model.config.past_frames:
-        raise ValueError(f"lstm_forecast: model reads {model.config.past_frames} past frames, got {past.shape[1]}")
+        raise ValueError(
+            f"lstm_forecast: model reads {model.config.past_frames} past frames, got {past.shape[1]}"
+        )
     if past.shape[0] == 0:
         return np.zeros((0, num_samples, model.config.future_frames, 2))
     gen = torch.Generator().manual_seed(seed)

@@ -1,0 +1,169 @@
+"""Trajectory forecasting stages of the detect-then-forecast pipeline.
+
+- `run_train_trajectory_forecaster`: LSTM encoder-decoder (deterministic or stochastic) trained on
+  ground-truth tracks of a dataset's `boxes` tables -> model artifact (`forecaster.pt`).
+- `run_forecast_tracks`: past tracks of a track artifact -> N-step trajectory forecasts of every
+  track alive at a sample's origin (`trajectories.parquet`, K modes), next to the same samples'
+  ground truth (`gt_trajectories.parquet`, copied from the track artifact).
+"""
+
+from __future__ import annotations
+
+import io
+from typing import Literal
+
+import numpy as np
+import torch
+from pydantic import Field
+
+from schemas.trajectories import (
+    GROUND_TRUTH_FILE,
+    NUM_PAST_KEY,
+    PAST_TRACKS_FILE,
+    PREDICTIONS_FILE,
+    trajectories_table,
+)
+from stages.core.config import StageParams
+from stages.core.errors import InputError
+from stages.core.sequences import load_dataset
+from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
+from stages.trajectories.examples import gt_examples, past_tracks_arrays
+from stages.trajectories.forecasters import constant_velocity, fill_past
+from stages.trajectories.lstm import (
+    LSTMConfig,
+    TrainConfig,
+    load_model,
+    lstm_forecast,
+    save_model,
+    train_lstm,
+)
+
+CODE_VERSION = "1"
+FORECAST_STAGE = "trajectories"
+TRAIN_STAGE = "trajectory_forecaster"
+MODEL_FILE = "forecaster.pt"
+HISTORY_FILE = "history.json"
+
+
+class TrainForecasterParams(StageParams):
+    """Training of an LSTM trajectory forecaster on ground-truth tracks."""
+
+    past_frames: int = Field(10, ge=2)
+    future_frames: int = Field(10, ge=1)
+    stride: int = Field(1, ge=1)
+    categories: tuple[str, ...] = ("Car",)
+    stochastic: bool = False
+    """Stochastic variant: noise input and variety loss, K samples at test time."""
+    noise_dim: int = Field(16, ge=1)
+    """Noise width of the stochastic variant."""
+    embed: int = Field(32, ge=1)
+    hidden: int = Field(64, ge=1)
+    train: TrainConfig = TrainConfig()
+
+
+class ForecastParams(StageParams):
+    """Forecasting of tracked objects."""
+
+    forecaster: Literal["constant-velocity", "lstm"] = "constant-velocity"
+    num_samples: int = Field(1, ge=1)
+    """K: forecasts per track (the paper evaluates stochastic forecasters with K = 1 and K = 20)."""
+    fit_frames: int = Field(3, ge=2)
+    """Constant velocity: fit the velocity over this many last observed frames."""
+    seed: int = 0
+    """Seed of the stochastic forecaster's noise."""
+
+
+def run_train_trajectory_forecaster(
+    store: ArtifactStore, params: TrainForecasterParams, dataset_version: str
+) -> Artifact:
+    """Stage entry: train the LSTM forecaster on the dataset's GT tracks -> model artifact."""
+
+    def build(writer: ArtifactWriter) -> None:
+        sequences = load_dataset(store, dataset_version)
+        past, future = gt_examples(
+            sequences, params.past_frames, params.future_frames, params.stride, params.categories
+        )
+        if past.shape[0] < 2:
+            raise InputError(
+                f"dataset {dataset_version}: only {past.shape[0]} GT tracks of {params.categories} span "
+                f"{params.past_frames} + {params.future_frames} frames; cannot train a forecaster"
+            )
+        config = LSTMConfig(
+            past_frames=params.past_frames,
+            future_frames=params.future_frames,
+            embed=params.embed,
+            hidden=params.hidden,
+            noise_dim=params.noise_dim if params.stochastic else 0,
+        )
+        model, history = train_lstm(past, future, config, params.train)
+        with writer.open(MODEL_FILE, "wb") as f:
+            torch.save(save_model(model), f)
+        writer.write_json(HISTORY_FILE, history)
+        writer.set_meta("num_examples", int(past.shape[0]))
+        writer.set_meta("stochastic", params.stochastic)
+        writer.set_meta("final_val_ade", history["val_ade"][-1] if history["val_ade"] else None)
+
+    return store.run_stage(TRAIN_STAGE, CODE_VERSION, params, [dataset_version], build)
+
+
+def load_forecaster(store: ArtifactStore, model_version: str):
+    """The LSTM forecaster of a model artifact."""
+    art = store.get(model_version)
+    if MODEL_FILE not in art.files:
+        raise InputError(f"artifact {art.stage}/{art.version} has no {MODEL_FILE}")
+    return load_model(torch.load(io.BytesIO(art.read_bytes(MODEL_FILE)), weights_only=False))
+
+
+def forecast(
+    xy: np.ndarray, valid: np.ndarray, num_steps: int, params: ForecastParams, model=None
+) -> np.ndarray:
+    """Forecast past tracks xy (T, M, 2), valid (T, M) -> (T, K, N, 2) metres with the chosen forecaster."""
+    if params.forecaster == "constant-velocity":
+        one = constant_velocity(xy, valid, num_steps, params.fit_frames)
+        return np.repeat(one, params.num_samples, axis=1)
+    if model.config.future_frames != num_steps:
+        raise InputError(f"forecaster predicts {model.config.future_frames} steps, samples need {num_steps}")
+    filled = fill_past(xy, valid) if xy.shape[0] else xy
+    return lstm_forecast(model, filled, params.num_samples, params.seed)
+
+
+def run_forecast_tracks(
+    store: ArtifactStore, params: ForecastParams, tracks_version: str, model_version: str | None = None
+) -> Artifact:
+    """Stage entry: forecast every track of a track artifact -> predicted + GT trajectory tables."""
+    if params.forecaster == "lstm" and model_version is None:
+        raise InputError("forecaster='lstm' needs a trained forecaster artifact (model_version)")
+    inputs = [tracks_version] + ([model_version] if params.forecaster == "lstm" else [])
+
+    def build(writer: ArtifactWriter) -> None:
+        tracks_art = store.get(tracks_version)
+        for name in (PAST_TRACKS_FILE, GROUND_TRUTH_FILE):
+            if name not in tracks_art.files:
+                raise InputError(f"artifact {tracks_art.stage}/{tracks_art.version} has no {name}")
+        table = tracks_art.read_table(PAST_TRACKS_FILE)
+        gt = tracks_art.read_table(GROUND_TRUTH_FILE)
+        num_past = int((table.schema.metadata or {})[NUM_PAST_KEY])
+        num_steps = int(tracks_art.params["future_frames"])
+        model = load_forecaster(store, model_version) if params.forecaster == "lstm" else None
+        samples, ids, xy, valid = past_tracks_arrays(table, num_past)
+        pred = forecast(xy, valid, num_steps, params, model)  # (T, K, N, 2)
+        num, k, n = pred.shape[:3]
+        track_rows = np.repeat(np.arange(num), k * n)
+        writer.write_table(
+            PREDICTIONS_FILE,
+            trajectories_table(
+                num_steps,
+                [samples[i] for i in track_rows],
+                ids[track_rows],
+                np.tile(np.arange(1, n + 1), num * k),
+                pred.reshape(-1, 2),
+                modes=np.tile(np.repeat(np.arange(k), n), num),
+            ),
+        )
+        writer.write_table(GROUND_TRUTH_FILE, gt)
+        writer.set_meta("method", f"{params.forecaster} K={params.num_samples}")
+        writer.set_meta("detections", tracks_art.meta.get("detections"))
+        writer.set_meta("oracle", bool(tracks_art.meta.get("oracle", False)))
+        writer.set_meta("num_tracks", int(num))
+
+    return store.run_stage(FORECAST_STAGE, CODE_VERSION, params, inputs, build)

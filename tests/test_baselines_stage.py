@@ -1,0 +1,82 @@
+"""The baseline stage on a ray-cast toy street: table layout, sharding, caching, GT-Ego beats Identity."""
+
+import json
+
+import numpy as np
+import pytest
+
+import schemas.forecasts  # noqa: F401
+from scan_world import make_dataset, make_sequence
+from schemas.forecasts import forecasts_arrays, shard_names, table_spec_json
+from stages.baselines.stage import BaselineParams, run_baseline
+from stages.core.errors import InputError
+from stages.core.store import ArtifactStore
+from stages.evaluate.scan_metrics import frame_metrics
+from stages.geometry.rangemap import get_preset, unproject
+
+SPEC = get_preset("tiny-32x512")
+
+
+@pytest.fixture(scope="module")
+def toy(tmp_path_factory):
+    store = ArtifactStore(str(tmp_path_factory.mktemp("store")))
+    sequences = [
+        make_sequence(store, SPEC, "drive", frames=9, speed=10.0, yaw_rate=0.3, object_speed=6.0, seed=1),
+        make_sequence(store, SPEC, "slow", frames=7, speed=5.0, seed=2),
+    ]
+    return store, make_dataset(store, SPEC, sequences), sequences
+
+
+def params(method: str, **extra) -> BaselineParams:
+    values = dict(method=method, past=3, future=3, stride=2, shard_windows=2, processes=False, workers=1)
+    return BaselineParams(**{**values, **extra})
+
+
+def test_baseline_writes_sharded_forecasts_table(toy) -> None:
+    store, dataset, _ = toy
+    artifact = run_baseline(store, params("gt-ego"), dataset.version)
+    # drive: 9 frames -> window starts 0, 2 (+4 needs rows 4..9: no) -> 2; slow: 7 frames -> 1
+    assert artifact.stage == "forecast" and artifact.meta["windows"] == 3 and artifact.meta["rows"] == 9
+    shards = shard_names(artifact.files)
+    assert len(shards) == 2
+    table = artifact.read_table(shards[0])
+    spec_json = table_spec_json(table.schema)
+    assert json.loads(spec_json)["name"] == "tiny-32x512"
+    rows = forecasts_arrays(table, spec_json)
+    assert set(rows["method"]) == {"GT-Ego"}
+    assert rows["range"].shape[1:] == (32, 512)
+    assert np.array_equal(rows["frame"] - rows["origin_frame"], rows["step"])
+    assert np.allclose(rows["seconds"], 0.1 * rows["step"])
+    assert np.all(rows["range"][~rows["mask"]] == 0) and np.all(rows["range"][rows["mask"]] > 0)
+
+
+def test_rerun_is_a_cache_hit(toy) -> None:
+    store, dataset, _ = toy
+    first = run_baseline(store, params("identity"), dataset.version)
+    again = run_baseline(store, params("identity", workers=2), dataset.version)
+    assert first.version == again.version and first.manifest.created == again.manifest.created
+
+
+def test_gt_ego_beats_identity_when_the_ego_moves(toy) -> None:
+    store, dataset, sequences = toy
+    truth = sequences[0].read_table("points.parquet").to_pandas()
+    cds = {}
+    for method in ("identity", "gt-ego"):
+        artifact = run_baseline(store, params(method), dataset.version)
+        table = artifact.read_table(shard_names(artifact.files)[0])
+        rows = forecasts_arrays(table, table_spec_json(table.schema))
+        values = []
+        for i in range(len(rows["step"])):
+            true = truth[truth.frame == rows["frame"][i]][["x", "y", "z"]].to_numpy()
+            values.append(frame_metrics(unproject(rows["range"][i], rows["mask"][i], SPEC), true, 256)["cd"])
+        cds[method] = np.mean(values)
+    assert cds["gt-ego"] < 0.7 * cds["identity"]
+
+
+def test_baseline_on_a_non_dataset_artifact_raises(toy) -> None:
+    store, _, sequences = toy
+    with pytest.raises(InputError, match="not a dataset"):
+        run_baseline(store, params("identity"), sequences[0].version)
+    with pytest.raises(InputError, match="no window"):
+        run_baseline(store, BaselineParams(method="identity", past=10, future=10, processes=False),
+                     toy[1].version)

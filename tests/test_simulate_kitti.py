@@ -1,0 +1,202 @@
+"""Simulated drives in the KITTI raw layout, read back by the KITTI raw reader of the ingest stage.
+
+Checks: layout and formats; poses from oxts equal the simulator's ego poses; tracklet boxes equal the
+simulator's objects; every point lies on a surface of the scene and no nearer surface is on its ray
+(checked with open3d's mesh ray caster, independent of the simulator's analytic one); scans are stored
+ring by ring; same seed same bytes; atomic writes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+import pytest
+from simulate_meshes import open3d_scene
+
+from stages.geometry.poses import parse_calib_file, read_oxts_file
+from stages.geometry.rangemap import ring_indices
+from stages.ingest.kitti_raw import discover_kitti_raw
+from stages.ingest.oxts import read_kitti_timestamps
+from stages.simulate import writer
+from stages.simulate.config import preset_params
+from stages.simulate.drive import labelled_objects, render_scan, scene_primitives, simulate_drive
+from stages.simulate.writer import drive_folder_name, prepare_root, sweep_temporary, write_drive
+
+FRAMES = 20
+
+
+def _params(seed: int = 0, exact: bool = True):
+    params = preset_params("tiny", seed).model_copy(update={"frames_per_drive": FRAMES})
+    if exact:
+        sensor = params.sensor.model_copy(update={"range_noise_m": 0.0, "dropout": 0.0})
+        params = params.model_copy(update={"sensor": sensor})
+    return params
+
+
+@pytest.fixture(scope="module")
+def written(tmp_path_factory):
+    """Drive 1 of a noise-free tiny dataset, in memory and on disk, and its reader."""
+    root = tmp_path_factory.mktemp("raw")
+    params = _params()
+    drive = simulate_drive(params, 1)
+    prepare_root(root, params)
+    folder = write_drive(drive, root, params)
+    readers = discover_kitti_raw(root)
+    assert [r.name for r in readers] == [folder.name]
+    return params, drive, folder, readers[0]
+
+
+def test_layout_and_formats(written):
+    params, drive, folder, reader = written
+    assert folder.name == "2030_01_01_drive_0001_sync" == drive_folder_name(params.date, 1)
+    scans = sorted((folder / "velodyne_points" / "data").iterdir())
+    assert [p.name for p in scans[:2]] == ["0000000000.bin", "0000000001.bin"] and len(scans) == FRAMES
+    oxts = read_oxts_file(folder / "oxts" / "data" / "0000000000.txt")
+    assert oxts.shape == (1, 30) and oxts[0, 25:].tolist() == [4, 10, 6, 6, 6]
+    assert len((folder / "oxts" / "dataformat.txt").read_text().splitlines()) == 30
+    stamps = read_kitti_timestamps(folder / "velodyne_points" / "timestamps.txt")
+    assert np.allclose(np.diff(stamps), 0.1, atol=1e-6)
+    first = (folder / "velodyne_points" / "timestamps.txt").read_text().splitlines()[0]
+    assert first == "2030-01-01 10:10:00.000000000"
+    calib = parse_calib_file(folder.parent / "calib_imu_to_velo.txt")
+    assert calib["R"].shape == (9,) and calib["T"].shape == (3,)
+    assert {"P_rect_02", "R_rect_00"} <= set(parse_calib_file(folder.parent / "calib_cam_to_cam.txt"))
+    root = ET.parse(folder / "tracklet_labels.xml").getroot()
+    tracklets = root.find("tracklets")
+    assert int(tracklets.find("count").text) == len(tracklets.findall("item")) == len(drive.tracklets) > 5
+    assert reader.num_frames == FRAMES
+    raw = np.fromfile(scans[3], dtype="<f4").reshape(-1, 4)
+    assert np.array_equal(raw, drive.scans[3]) and np.all((raw[:, 3] >= 0) & (raw[:, 3] <= 0.99))
+
+
+def _relative(poses: np.ndarray) -> np.ndarray:
+    return np.linalg.inv(poses[0]) @ poses
+
+
+def test_poses_from_oxts_match_the_ego(written):
+    _, drive, _, reader = written
+    truth, read = _relative(drive.world.velo_poses), _relative(reader.poses)
+    travelled = np.linalg.norm(truth[-1, :3, 3])
+    assert travelled > 10.0
+    assert np.abs(read[:, :3, 3] - truth[:, :3, 3]).max() < 0.01
+    assert np.abs(read[:, :3, :3] - truth[:, :3, :3]).max() < 1e-6
+    # the body pitches and rolls a little, so the test covers the full rotation
+    assert np.abs(drive.world.pitch).max() > 1e-4
+
+
+def test_tracklet_boxes_match_the_objects(written):
+    """Every box is a simulator object at that frame, and every object with points in a frame has a box."""
+    params, drive, _, reader = written
+    boxes = reader.read_boxes()
+    world = drive.world
+    objects = labelled_objects(world)
+    assert set(boxes.category) == {"Car", "Pedestrian"}
+    rng = np.random.default_rng(0)  # the sensor is noise-free: the geometry does not depend on it
+    for frame in range(FRAMES):
+        inv = np.linalg.inv(world.velo_poses[frame])
+        truth = []
+        for obj in objects:
+            centre = inv[:3, :3] @ obj.centers[frame] + inv[:3, 3]
+            heading = inv[:3, :3] @ np.array([np.cos(obj.yaws[frame]), np.sin(obj.yaws[frame]), 0.0])
+            truth.append(np.r_[centre, obj.size, np.arctan2(heading[1], heading[0])])
+        truth = np.array(truth)
+        mine = boxes.frame == frame
+        got, cats = boxes.boxes[mine], boxes.category[mine]
+        matched = []
+        for box, category in zip(got, cats):
+            k = int(np.argmin(np.linalg.norm(truth[:, :3] - box[:3], axis=1)))
+            assert objects[k].category == category
+            assert np.abs(truth[k, :6] - box[:6]).max() < 2e-6
+            assert abs(np.angle(np.exp(1j * (truth[k, 6] - box[6])))) < 2e-6
+            assert np.hypot(box[0], box[1]) <= params.sensor.max_range or frame > 0
+            matched.append(k)
+        points, owner, _ = render_scan(world, frame, params.sensor, rng)
+        assert np.array_equal(points[:, :3], drive.scans[frame][:, :3])  # intensity noise aside
+        assert set(np.unique(owner[owner >= 0])) <= set(matched), "an object with points but no box"
+        assert len(matched) == len(set(matched)) > 3
+
+
+@pytest.mark.parametrize("frame", [0, FRAMES - 1])
+def test_points_lie_on_surfaces_and_nothing_nearer_on_their_rays(written, frame):
+    _, drive, _, reader = written
+    points = reader.read_points(frame)[:, :3].astype(np.float64)
+    truth_pose = drive.world.velo_poses[frame]
+    world_pts = points @ truth_pose[:3, :3].T + truth_pose[:3, 3]
+    scene = open3d_scene(scene_primitives(drive.world, frame)[0])
+    distance = scene.compute_distance(o3d.core.Tensor(world_pts.astype(np.float32))).numpy()
+    assert distance.max() < 5e-3, "a point off every surface"
+    origin = truth_pose[:3, 3]
+    rng = np.linalg.norm(world_pts - origin, axis=1)
+    rays = np.c_[np.broadcast_to(origin, world_pts.shape), (world_pts - origin) / rng[:, None]].astype(np.float32)
+    t_hit = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+    assert np.all(t_hit >= rng - 5e-3), "a nearer surface on a point's ray"
+
+
+def test_scans_are_stored_ring_by_ring(written):
+    params, _, _, reader = written
+    points = reader.read_points(5)
+    rings = ring_indices(points[:, :3])
+    assert rings.max() + 1 == params.sensor.num_lasers
+    elevation = np.degrees(np.arcsin(points[:, 2] / np.linalg.norm(points[:, :3], axis=1)))
+    laser = np.array(params.sensor.elevations_deg)[rings]
+    assert np.abs(elevation - laser).max() < 1e-3
+    assert np.all(np.diff(rings) >= 0)
+
+
+def test_noise_and_dropout_of_the_default_sensor():
+    params = _params(exact=False)
+    drive = simulate_drive(params.model_copy(update={"frames_per_drive": 2}), 1)
+    exact = simulate_drive(_params().model_copy(update={"frames_per_drive": 2}), 1)
+    n, n_exact = len(drive.scans[0]), len(exact.scans[0])
+    assert 0.97 * n_exact < n < 0.995 * n_exact  # about 1% dropout
+    rings = ring_indices(exact.scans[0][:, :3])
+    assert rings.max() + 1 == params.sensor.num_lasers
+
+
+def _digest(folder: Path) -> dict[str, str]:
+    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_same_seed_same_bytes_other_seed_other_scene(tmp_path, written):
+    params, _, folder, _ = written
+    again = tmp_path / "again"
+    prepare_root(again, params)
+    copy = write_drive(simulate_drive(params, 1), again, params)
+    assert _digest(copy) == _digest(folder)
+    other_params = _params(seed=1)
+    other = simulate_drive(other_params, 1)
+    mine = simulate_drive(params, 1)
+    assert len(other.world.static.primitives) != len(mine.world.static.primitives) or not np.array_equal(
+        other.world.static.primitives.params, mine.world.static.primitives.params)
+    assert not np.array_equal(other.scans[0], mine.scans[0])
+    second = simulate_drive(params, 2)
+    assert not np.array_equal(second.scans[0], mine.scans[0])
+
+
+def test_a_crash_leaves_no_half_drive(tmp_path, monkeypatch):
+    params = _params().model_copy(update={"frames_per_drive": 2})
+    drive = simulate_drive(params, 1)
+    prepare_root(tmp_path, params)
+
+    def crash(drive, folder, period_s):
+        (folder / "velodyne_points").mkdir()
+        (folder / "velodyne_points" / "partial.bin").write_bytes(b"1234")
+        raise KeyboardInterrupt("killed while writing")
+
+    monkeypatch.setattr(writer, "_write_drive_files", crash)
+    with pytest.raises(KeyboardInterrupt):
+        write_drive(drive, tmp_path, params)
+    assert sorted(p.name for p in (tmp_path / params.date).iterdir()) == [
+        "calib_cam_to_cam.txt", "calib_imu_to_velo.txt", "calib_velo_to_cam.txt"]
+    leftover = tmp_path / params.date / f"{writer.TEMP_PREFIX}dead-{drive_folder_name(params.date, 1)}"
+    leftover.mkdir()
+    assert sweep_temporary(tmp_path, params.date) == [leftover] and not leftover.exists()
+    monkeypatch.undo()
+    write_drive(drive, tmp_path, params)
+    with pytest.raises(ValueError, match="already exists"):
+        write_drive(drive, tmp_path, params)
