@@ -125,12 +125,12 @@ def test_cli_baseline_then_evaluate_scans_prints_versions_last(toy, tmp_path) ->
     app.add_typer(evaluate_app, name="evaluate")
     runner = CliRunner()
     made = runner.invoke(app, ["baseline", "align-icp", "--dataset", dataset.version, "--past", "2", "--future",
-                               "4", "--stride", "2", "--store", store.uri, "--workers", "1"])
+                               "4", "--stride", "2", "--store", store.uri, "--workers", "1", "--no-processes"])
     assert made.exit_code == 0, made.output
     version = made.output.strip().splitlines()[-1]
     assert store.get(version).meta["method"] == "Align-ICP"
     scored = runner.invoke(app, ["evaluate", "scans", "--forecasts", version, "--out", str(tmp_path / "r"),
-                                 "--emd-points", "128", "--store", store.uri, "--workers", "1"])
+                                 "--emd-points", "128", "--store", store.uri, "--workers", "1", "--no-processes"])
     assert scored.exit_code == 0, scored.output
     assert store.get(scored.output.strip().splitlines()[-1]).stage == "evaluate-scans"
     assert (tmp_path / "r" / "table1.md").is_file()

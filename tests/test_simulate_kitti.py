@@ -112,7 +112,6 @@ def test_tracklet_boxes_match_the_objects(written):
             assert objects[k].category == category
             assert np.abs(truth[k, :6] - box[:6]).max() < 2e-6
             assert abs(np.angle(np.exp(1j * (truth[k, 6] - box[6])))) < 2e-6
-            assert np.hypot(box[0], box[1]) <= params.sensor.max_range or frame > 0
             matched.append(k)
         points, owner, _ = render_scan(world, frame, params.sensor, rng)
         assert np.array_equal(points[:, :3], drive.scans[frame][:, :3])  # intensity noise aside

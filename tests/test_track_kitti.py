@@ -10,6 +10,8 @@ from typer.testing import CliRunner
 from flows.commands.track import register
 from stages.core.errors import InputError
 from stages.track import kitti
+from stages.track.sequences import track_kitti_sequence
+from stages.track.tracker import TrackerConfig
 
 # real KITTI raw calibration of 2011_09_26 (calib_cam_to_cam.txt R_rect_00, calib_velo_to_cam.txt R|T),
 # written in the KITTI tracking calib layout
@@ -145,9 +147,6 @@ def test_published_detection_lines_parse(tmp_path):
 
 
 def test_empty_detection_file_gives_empty_results(tmp_path):
-    from stages.track.sequences import track_kitti_sequence
-    from stages.track.tracker import TrackerConfig
-
     (tmp_path / "0000.txt").write_text("")
     det = kitti.read_detections(tmp_path / "0000.txt")
     calib = kitti.read_calib(write_calib(tmp_path / "calib.txt"))

@@ -116,3 +116,15 @@ def test_config_is_typed_and_frozen():
         TrackerConfig(iou_treshold=0.1)
     with pytest.raises(ValueError):
         TrackerConfig(min_hits=0)
+
+
+def test_two_stage_association_low_scores_only_update():
+    config = TrackerConfig(min_hits=1, birth_score=0.5)
+    tracker = Tracker(config)
+    tracker.update(np.array([car(0, 0)]), np.array([0.9]))
+    # a low-scoring detection keeps the track alive but a low-scoring stray starts nothing
+    out = tracker.update(np.array([car(0.1, 0), car(30, 0)]), np.array([0.2, 0.2]))
+    assert list(out.ids) == [1] and out.matched[0]
+    assert tracker.num_tracks == 1
+    out = tracker.update(np.array([car(0.2, 0), car(30, 0)]), np.array([0.9, 0.9]))
+    assert sorted(out.ids) == [1, 2]

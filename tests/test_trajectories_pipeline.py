@@ -10,6 +10,7 @@ from stages.core.config import StageParams
 from stages.core.errors import InputError
 from stages.core.store import ArtifactStore
 from stages.evaluate.trajectory_metrics import evaluate_trajectories
+from stages.track import kitti
 from stages.track.stage import ORACLE_LABEL, TrackParams, run_track
 from stages.trajectories.forecasters import constant_velocity, fill_past
 from stages.trajectories.lstm import TrainConfig
@@ -228,8 +229,6 @@ def test_constant_velocity_and_fill_past_by_hand():
 
 def write_kitti_world(folder, name="toy0"):
     """KITTI tracking files of the toy world: calib, detections (15 columns) and labels (17 columns)."""
-    from stages.track import kitti
-
     for sub in ("calib", "det", "label"):
         (folder / sub).mkdir(parents=True, exist_ok=True)
     # the usual KITTI axes: camera x = -velo y, camera y = -velo z, camera z = velo x; 0.27 m offset

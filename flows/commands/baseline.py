@@ -25,13 +25,14 @@ def register(app: typer.Typer) -> None:
         store: Annotated[str, typer.Option(help="Artifact store root (any fsspec URI).")] = "data/",
         dask_address: Annotated[str | None, typer.Option(help="Dask scheduler; default a LocalCluster.")] = None,
         workers: Annotated[int, typer.Option(help="LocalCluster workers.")] = 2,
+        processes: Annotated[bool, typer.Option(help="LocalCluster worker processes (--no-processes: threads).")] = True,
     ) -> None:
         """Forecast with baseline NAME; the last line printed is the forecast artifact version."""
         if name not in FORECASTERS:
             raise typer.BadParameter(f"unknown baseline {name!r}; known: {', '.join(FORECASTERS)}")
         params = BaselineParams(
             method=name, past=past, future=future, stride=stride, shard_windows=shard_windows,
-            dask_address=dask_address, workers=workers,
+            dask_address=dask_address, workers=workers, processes=processes,
         )
         artifact = run_baseline(ArtifactStore(store), params, dataset)
         typer.echo(f"{artifact.meta['method']}: {artifact.meta['rows']} forecast frames")

@@ -24,6 +24,7 @@ def register(app: typer.Typer) -> None:
         store: Annotated[str, typer.Option(help="Artifact store root (any fsspec URI).")] = "data/",
         dask_address: Annotated[str | None, typer.Option(help="Dask scheduler; default a LocalCluster.")] = None,
         workers: Annotated[int, typer.Option(help="LocalCluster workers.")] = 2,
+        processes: Annotated[bool, typer.Option(help="LocalCluster worker processes (--no-processes: threads).")] = True,
     ) -> None:
         """Score forecasts against their datasets; the last line printed is the report artifact version."""
         if truth not in ("points", "rangemap"):
@@ -31,7 +32,7 @@ def register(app: typer.Typer) -> None:
         versions = [v.strip() for v in forecasts.split(",") if v.strip()]
         params = ScanEvalParams(
             truth=truth, emd_points=emd_points, origin_stride=origin_stride, seed=seed,
-            dask_address=dask_address, workers=workers, out_dir=out,
+            dask_address=dask_address, workers=workers, processes=processes, out_dir=out,
         )
         artifact = run_evaluate_scans(ArtifactStore(store), params, versions)
         typer.echo(artifact.read_bytes("table1.md").decode())

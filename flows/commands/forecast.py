@@ -24,13 +24,14 @@ def register(app: typer.Typer) -> None:
         store: Annotated[str, typer.Option(help="Artifact store root (any fsspec URI).")] = "data/",
         dask_address: Annotated[str | None, typer.Option(help="Dask scheduler; default a LocalCluster.")] = None,
         workers: Annotated[int, typer.Option(help="LocalCluster workers (each holds the model).")] = 1,
+        processes: Annotated[bool, typer.Option(help="LocalCluster worker processes (--no-processes: threads).")] = True,
     ) -> None:
         """Forecast every window of DATASET; the last line printed is the forecast artifact version."""
         if device not in ("auto", "cpu", "cuda"):
             raise typer.BadParameter(f"--device must be auto, cpu or cuda, got {device!r}")
         params = ForecastParams(
             stride=stride, batch_size=batch_size, shard_windows=shard_windows, device=device,
-            dask_address=dask_address, workers=workers,
+            dask_address=dask_address, workers=workers, processes=processes,
         )
         artifact = run_forecast(ArtifactStore(store), params, model, dataset)
         typer.echo(f"{artifact.meta['method']}: {artifact.meta['windows']} windows, {artifact.meta['rows']} frames")

@@ -10,6 +10,8 @@ import typer
 from stages.track.sequences import track_kitti_folder
 from stages.track.tracker import TrackerConfig
 
+_DEFAULT = TrackerConfig()
+
 
 def register(app: typer.Typer) -> None:
     """Add the `track` command to `app`."""
@@ -21,11 +23,21 @@ def register(app: typer.Typer) -> None:
         out: Annotated[Path, typer.Option(help="output folder for KITTI tracking results <seq>.txt")],
         format: Annotated[str, typer.Option("--format", help="input/output format")] = "kitti-tracking",
         category: Annotated[list[str] | None, typer.Option(help="categories to track (default: all)")] = None,
-        iou_threshold: Annotated[float, typer.Option(help="smallest 3D IoU to associate")] = 0.01,
-        min_hits: Annotated[int, typer.Option(help="hits before a track is reported")] = 3,
-        max_age: Annotated[int, typer.Option(help="missed frames before a track is deleted")] = 2,
-        report_missed: Annotated[int, typer.Option(help="report tracks for this many missed frames")] = 1,
+        iou_threshold: Annotated[
+            float, typer.Option(help="smallest 3D IoU to associate")
+        ] = _DEFAULT.iou_threshold,
+        min_hits: Annotated[int, typer.Option(help="hits before a track is reported")] = _DEFAULT.min_hits,
+        max_age: Annotated[
+            int, typer.Option(help="missed frames before a track is deleted")
+        ] = _DEFAULT.max_age,
+        report_missed: Annotated[
+            int, typer.Option(help="report tracks for this many missed frames")
+        ] = _DEFAULT.report_missed,
         score_threshold: Annotated[float | None, typer.Option(help="drop detections scoring below")] = None,
+        birth_score: Annotated[
+            float | None,
+            typer.Option(help="two-stage association: only detections scoring this start tracks"),
+        ] = None,
     ) -> None:
         """Track KITTI detections (frame, type, 2D box, score, h w l x y z ry, alpha) per sequence."""
         if format != "kitti-tracking":
@@ -38,6 +50,7 @@ def register(app: typer.Typer) -> None:
             max_age=max_age,
             report_missed=report_missed,
             score_threshold=score_threshold,
+            birth_score=birth_score,
         )
         written = track_kitti_folder(detections, calib, out, config, category or None)
         typer.echo(f"tracked {len(written)} sequences")

@@ -179,8 +179,8 @@ def _truncation(center_velo: np.ndarray) -> np.ndarray:
 def drive_tracklets(world: World, sensor: SensorProfile, blocked: np.ndarray, points: np.ndarray) -> list[Tracklet]:
     """KITTI tracklets of every labelled object the sensor sees within its range.
 
-    An object's tracklet spans the first to the last frame where its centre is within the sensor's range and
-    at least one of its surface points was recorded (frames in between are labelled too, occluded or not);
+    An object's tracklet spans the first to the last frame where at least one of its surface points was
+    recorded (so it was within range and not hidden; frames in between are labelled too, occluded or not);
     objects never seen are not labelled. Boxes are in each frame's Velodyne frame with the translation at
     the box bottom (KITTI convention). `blocked` (F, objects) are occluded ray fractions, `points`
     (F, objects) the number of recorded points of each object.
@@ -189,7 +189,7 @@ def drive_tracklets(world: World, sensor: SensorProfile, blocked: np.ndarray, po
     inv = np.linalg.inv(world.velo_poses)
     for obj in labelled_objects(world):
         local = np.einsum("fij,fj->fi", inv[:, :3, :3], obj.centers) + inv[:, :3, 3]
-        seen = np.flatnonzero((np.hypot(local[:, 0], local[:, 1]) <= sensor.max_range) & (points[:, obj.track_id] > 0))
+        seen = np.flatnonzero(points[:, obj.track_id] > 0)
         if len(seen) == 0:
             continue
         f0, f1 = int(seen[0]), int(seen[-1]) + 1

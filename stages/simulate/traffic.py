@@ -148,22 +148,7 @@ def _simulate_cars(streets: StreetParams, cars: list[Agent], schedules: list[tup
             out_s[:, k], out_v[:, k], out_a[:, k] = s, v, accel
             if k == len(times) - 1:
                 break
-        xy = np.zeros((n, 2))
-        yaw = np.zeros(n)
-        ahead = np.zeros((n, len(LOOKAHEAD), 2))
-        for i, c in enumerate(cars):
-            xy[i], yaw[i] = c.path.at(s[i])
-            ahead[i] = c.path.at(s[i] + LOOKAHEAD)[0]
-        dist = np.linalg.norm(ahead[:, :, None, :] - xy[None, None, :, :], axis=-1)  # (A,K,A)
-        thr = 0.5 * (width[:, None] + width[None, :]) + 0.7
-        blocked = dist < thr[:, None, :]
-        blocked[np.arange(n), :, np.arange(n)] = False
-        first = np.where(blocked.any(axis=1), LOOKAHEAD[np.argmax(blocked, axis=1)], np.inf)  # (A,A)
-        gaps = first - 0.5 * (length[:, None] + length[None, :])
-        lead_v = np.maximum(v[None, :] * np.cos(yaw[None, :] - yaw[:, None]), 0.0)
-        j = np.argmin(gaps, axis=1)
-        gap = gaps[np.arange(n), j]
-        dv = v - lead_v[np.arange(n), j]
+        gap, dv = _leader_gaps(cars, s, v, length, width)
         for i in range(n):
             jgap = _junction_gap(junctions, spans[i], i, s[i], v[i], length[i])
             if jgap < gap[i]:
@@ -174,6 +159,28 @@ def _simulate_cars(streets: StreetParams, cars: list[Agent], schedules: list[tup
         v = np.maximum(v + accel * dt, 0.0)
         s = s + v * dt
     return out_s, out_v, out_a
+
+
+def _leader_gaps(cars: list[Agent], s: np.ndarray, v: np.ndarray, length: np.ndarray,
+                 width: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bumper gap (A,) metres to the nearest car in each car's corridor ahead (inf if none) and the closing
+    speed (A,) m/s. A car is in the corridor when its centre comes within the two half widths + 0.7 m of a
+    point of the path up to LOOKAHEAD[-1] metres ahead (this also sees crossing cars in junctions)."""
+    n = len(cars)
+    xy, yaw = np.zeros((n, 2)), np.zeros(n)
+    ahead = np.zeros((n, len(LOOKAHEAD), 2))
+    for i, c in enumerate(cars):
+        xy[i], yaw[i] = c.path.at(s[i])
+        ahead[i] = c.path.at(s[i] + LOOKAHEAD)[0]
+    dist = np.linalg.norm(ahead[:, :, None, :] - xy[None, None, :, :], axis=-1)  # (A,K,A)
+    thr = 0.5 * (width[:, None] + width[None, :]) + 0.7
+    blocked = dist < thr[:, None, :]
+    blocked[np.arange(n), :, np.arange(n)] = False
+    first = np.where(blocked.any(axis=1), LOOKAHEAD[np.argmax(blocked, axis=1)], np.inf)  # (A,A)
+    gaps = first - 0.5 * (length[:, None] + length[None, :])
+    lead_v = np.maximum(v[None, :] * np.cos(yaw[None, :] - yaw[:, None]), 0.0)
+    j = np.argmin(gaps, axis=1)
+    return gaps[np.arange(n), j], v - lead_v[np.arange(n), j]
 
 
 def _junction_gap(junctions: _Junctions, spans: list, agent: int, s: float, v: float, length: float) -> float:

@@ -35,6 +35,10 @@ class TrackerConfig(BaseModel):
     """In the first min_hits frames of a sequence, report tracks before they have min_hits hits."""
     score_threshold: float | None = None
     """Detections scoring below this are ignored; None keeps every detection."""
+    birth_score: float | None = None
+    """Two-stage association (ByteTrack-style) when set: detections scoring at least this are matched
+    first and may start tracks; lower ones only update tracks left unmatched. None: one stage, every
+    detection may start a track (AB3DMOT)."""
 
 
 @dataclass(frozen=True)
@@ -115,7 +119,7 @@ class Tracker:
         self.frame_count += 1
         if self._ids.size:
             self._x, self._p = kalman.predict(self._x, self._p)
-        trk, det = associate(kalman.state_boxes(self._x), boxes, cfg.iou_threshold)
+        trk, det, new = self._associate(boxes, scores)
         self._missed += 1
         if trk.size:
             self._x[trk], self._p[trk] = kalman.update(self._x[trk], self._p[trk], boxes[det])
@@ -123,8 +127,6 @@ class Tracker:
             self._missed[trk] = 0
             self._scores[trk] = scores[det]
             self._extra[trk] = extra[det]
-        new = np.ones(boxes.shape[0], dtype=bool)
-        new[det] = False
         self._spawn(boxes[new], scores[new], extra[new])
         report = self._report_mask()
         out = FrameTracks(
@@ -136,6 +138,22 @@ class Tracker:
         )
         self._drop(self._missed > cfg.max_age)
         return out
+
+    def _associate(self, boxes: np.ndarray, scores: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Match predicted tracks to detections (N, 7) -> (track idx (K,), det idx (K,), births (N,) bool)."""
+        cfg = self.config
+        predicted = kalman.state_boxes(self._x)
+        high = np.ones(boxes.shape[0], dtype=bool) if cfg.birth_score is None else scores >= cfg.birth_score
+        hi_idx, lo_idx = np.nonzero(high)[0], np.nonzero(~high)[0]
+        trk, det = associate(predicted, boxes[hi_idx], cfg.iou_threshold)
+        det = hi_idx[det]
+        if lo_idx.size:
+            left = np.setdiff1d(np.arange(predicted.shape[0]), trk)
+            trk2, det2 = associate(predicted[left], boxes[lo_idx], cfg.iou_threshold)
+            trk, det = np.concatenate([trk, left[trk2]]), np.concatenate([det, lo_idx[det2]])
+        births = high.copy()
+        births[det] = False
+        return trk, det, births
 
     def _check_inputs(
         self, boxes: np.ndarray, scores: np.ndarray | None, extra: np.ndarray | None

@@ -1,0 +1,140 @@
+"""Ingest stage on simulated KITTI raw drives: tables, cache hits, incremental growth, quarantine."""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from schemas.tables import frames_arrays
+from stages.core.errors import InputError
+from stages.core.store import ArtifactStore
+from stages.ingest.stage import IngestParams, run_ingest, run_subset, split_names
+from stages.simulate import preset_params, run_simulate
+
+FRAMES = 6
+
+
+def simulate(raw: Path, drives: int) -> None:
+    params = preset_params("tiny").model_copy(update={"drives": drives, "frames_per_drive": FRAMES})
+    run_simulate(params, str(raw), n_workers=1, processes=False)
+
+
+@pytest.fixture(scope="module")
+def raw_two(tmp_path_factory) -> Path:
+    raw = tmp_path_factory.mktemp("raw")
+    simulate(raw, 2)
+    return raw
+
+
+def ingest(store: ArtifactStore, raw: Path, **kw) -> object:
+    params = IngestParams(source="kitti-raw", path=str(raw), preset="tiny-32x512", processes=False, **kw)
+    return run_ingest(store, params)
+
+
+def scan_files(raw: Path) -> list[Path]:
+    return sorted(raw.glob("*/*_sync/velodyne_points/data/*.bin"))
+
+
+def test_ingest_writes_frames_points_boxes(raw_two, tmp_path):
+    store = ArtifactStore(str(tmp_path / "store"))
+    dataset = ingest(store, raw_two)
+    assert dataset.stage == "dataset"
+    assert len(dataset.meta["sequences"]) == 2 and dataset.meta["quarantined"] == []
+    seq = store.get(dataset.meta["sequences"][0])
+    frames = seq.read_table("frames.parquet")
+    points = seq.read_table("points.parquet")
+    arrays = frames_arrays(frames)
+    first_drive = sorted(scan_files(raw_two))[:FRAMES]
+    expected_counts = [os.path.getsize(p) // 16 for p in first_drive]
+    assert arrays["num_points"].tolist() == expected_counts
+    assert points.num_rows == sum(expected_counts)
+    raw0 = np.fromfile(first_drive[0], np.float32).reshape(-1, 4)
+    frame0 = points.filter(points.column("frame").to_numpy() == 0)
+    assert np.array_equal(frame0.column("x").to_numpy(), raw0[:, 0])
+    assert arrays["range"].shape == (FRAMES, 32, 512)
+    assert np.all(arrays["mask"] == (arrays["range"] > 0))
+    assert np.all(arrays["mask"].sum(axis=(1, 2)) <= arrays["num_points"])
+    assert np.allclose(arrays["pose"][:, 3], [0, 0, 0, 1])
+    assert np.all(np.diff(arrays["timestamp"]) > 0)
+    assert seq.read_table("boxes.parquet").num_rows > 0
+    assert seq.manifest.files[1].rows == FRAMES
+
+
+def test_second_ingest_is_a_cache_hit(raw_two, tmp_path):
+    store = ArtifactStore(str(tmp_path / "store"))
+    first = ingest(store, raw_two)
+    before = {(a.version, a.manifest.created) for a in store.ls()}
+    second = ingest(store, raw_two)
+    assert second.version == first.version
+    assert {(a.version, a.manifest.created) for a in store.ls()} == before
+
+
+def test_a_new_drive_ingests_only_that_drive(raw_two, tmp_path):
+    raw = tmp_path / "raw"
+    shutil.copytree(raw_two, raw)
+    store = ArtifactStore(str(tmp_path / "store"))
+    first = ingest(store, raw)
+    old = {a.version: a.manifest.created for a in store.ls("ingest")}
+    simulate(raw, 3)
+    grown = ingest(store, raw)
+    assert grown.version != first.version
+    assert grown.meta["sequences"][:2] == first.meta["sequences"]
+    now = {a.version: a.manifest.created for a in store.ls("ingest")}
+    assert len(now) == 3 and all(now[v] == created for v, created in old.items())
+
+
+def test_changed_raw_byte_gives_a_new_sequence_version(raw_two, tmp_path):
+    raw = tmp_path / "raw"
+    shutil.copytree(raw_two, raw)
+    store = ArtifactStore(str(tmp_path / "store"))
+    first = ingest(store, raw)
+    scan = scan_files(raw)[-1]
+    data = bytearray(scan.read_bytes())
+    data[0] ^= 0x01
+    scan.write_bytes(bytes(data))
+    second = ingest(store, raw)
+    assert second.meta["sequences"][0] == first.meta["sequences"][0]
+    assert second.meta["sequences"][1] != first.meta["sequences"][1]
+
+
+def test_bad_sequence_is_quarantined_with_its_file_named(raw_two, tmp_path):
+    raw = tmp_path / "raw"
+    shutil.copytree(raw_two, raw)
+    bad = scan_files(raw)[-1]
+    bad.write_bytes(bad.read_bytes()[:-3])
+    store = ArtifactStore(str(tmp_path / "store"))
+    dataset = ingest(store, raw)
+    assert len(dataset.meta["sequences"]) == 1
+    [record] = dataset.meta["quarantined"]
+    assert record["sequence"].endswith("drive_0002_sync")
+    assert bad.name in record["reason"]
+    assert len(store.ls("ingest")) == 1
+    with pytest.raises(InputError, match=bad.name):
+        ingest(store, raw, strict=True)
+
+
+def test_unknown_preset_and_source_are_clear_errors(raw_two, tmp_path):
+    store = ArtifactStore(str(tmp_path / "store"))
+    with pytest.raises(InputError, match="unknown range-map preset|unknown .*preset"):
+        run_ingest(store, IngestParams(source="kitti-raw", path=str(raw_two), preset="nope", processes=False))
+    with pytest.raises(InputError, match="no kitti-raw sequences"):
+        run_ingest(store, IngestParams(source="kitti-raw", path=str(tmp_path), preset="tiny-32x512", processes=False))
+
+
+def test_split_keeps_the_test_set_fixed_as_drives_arrive(raw_two, tmp_path):
+    store = ArtifactStore(str(tmp_path / "store"))
+    dataset = ingest(store, raw_two)
+    names = dataset.meta["sequence_names"]
+    train, test = split_names(names, 1)
+    assert test == [sorted(names)[0]]
+    assert split_names([*names, "2030_01_01_drive_0099_sync"], 1)[1] == test
+    subset = run_subset(store, dataset.version, train, "train")
+    assert subset.meta["sequence_names"] == train
+    assert subset.meta["sequences"] == [dataset.meta["sequences"][1]]
+    assert subset.meta["range_spec"] == dataset.meta["range_spec"]
+    with pytest.raises(InputError, match="no sequences"):
+        run_subset(store, dataset.version, ["missing"], "x")
