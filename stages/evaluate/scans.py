@@ -85,6 +85,15 @@ def sequence_map(dataset: DatasetView) -> dict[str, Artifact]:
     return dict(zip(names, dataset.sequences, strict=True))
 
 
+def dataset_name(store: ArtifactStore, dataset: Artifact) -> str:
+    """Report name of a dataset: its source (a subset's parent's) and, for a subset, its label."""
+    source = dataset.params.get("source")
+    if source is None and dataset.meta.get("parent"):
+        source = store.get(dataset.meta["parent"]).params.get("source")
+    label = dataset.params.get("label")
+    return "-".join(str(part) for part in (source or "dataset", label) if part)
+
+
 def resolve_forecasts(store: ArtifactStore, versions: list[str]) -> list[ForecastInput]:
     """Load forecast artifacts and their datasets; InputError for a wrong stage, empty or mismatched one."""
     if not versions:
@@ -99,7 +108,7 @@ def resolve_forecasts(store: ArtifactStore, versions: list[str]) -> list[Forecas
             raise InputError(f"forecast {artifact.version}: manifest meta has no 'dataset'")
         if version not in datasets:
             datasets[version] = load_dataset(store, version)
-    sources = [d.artifact.params.get("source", "dataset") for d in datasets.values()]
+    sources = [dataset_name(store, d.artifact) for d in datasets.values()]
     labels = {
         v: (s if sources.count(s) == 1 else f"{s}:{v[:6]}") for v, s in zip(datasets, sources, strict=True)
     }

@@ -110,12 +110,24 @@ def _check_positions(xy: np.ndarray, steps: np.ndarray, num_steps: int, source: 
 
 
 def _group(sample_code: np.ndarray, track_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Group rows by (sample, track): (group index per row (R,), first row of each group), groups sorted."""
-    order = np.lexsort((track_ids, sample_code))
-    change = np.ones(order.size, dtype=bool)
-    change[1:] = (sample_code[order][1:] != sample_code[order][:-1]) | (
-        track_ids[order][1:] != track_ids[order][:-1]
-    )
+    """Group rows by (sample, track): (group index per row (R,), first row of each group), groups sorted.
+
+    Rows already ordered by (sample, track), as writers produce them, skip the sort.
+    """
+    span = int(track_ids.max()) - int(track_ids.min()) + 1 if track_ids.size else 1
+    if (int(sample_code.max(initial=0)) + 1) * span < 2**62:
+        key = sample_code * span + (track_ids - track_ids.min(initial=0))
+        ordered = bool((key[1:] >= key[:-1]).all())
+        order = np.arange(key.size) if ordered else np.argsort(key, kind="stable")
+        sorted_key = key[order]
+        change = np.ones(order.size, dtype=bool)
+        change[1:] = sorted_key[1:] != sorted_key[:-1]
+    else:
+        order = np.lexsort((track_ids, sample_code))
+        change = np.ones(order.size, dtype=bool)
+        change[1:] = (sample_code[order][1:] != sample_code[order][:-1]) | (
+            track_ids[order][1:] != track_ids[order][:-1]
+        )
     group = np.empty(order.size, dtype=np.int64)
     group[order] = np.cumsum(change) - 1
     return group, order[change]
