@@ -45,15 +45,17 @@ def street_scans() -> tuple[np.ndarray, np.ndarray]:
 
 
 def brute_chamfer(pred: np.ndarray, true: np.ndarray, chunk: int = 2048) -> float:
-    """Mean-form Chamfer by exhaustive torch.cdist over row chunks of pred (float64)."""
-    p, t = torch.from_numpy(pred), torch.from_numpy(true)
-    forward = torch.empty(len(p), dtype=torch.float64)
-    backward = torch.full((len(t),), float("inf"), dtype=torch.float64)
+    """Mean-form Chamfer by exhaustive ``torch.cdist`` over row chunks of pred (float32, centred)."""
+    centre = true.mean(axis=0)
+    p = torch.from_numpy(pred - centre).float()
+    t = torch.from_numpy(true - centre).float()
+    forward = torch.empty(len(p))
+    backward = torch.full((len(t),), float("inf"))
     for start in range(0, len(p), chunk):
-        d2 = torch.cdist(p[start : start + chunk], t).square_()
-        forward[start : start + chunk] = d2.min(dim=1).values
-        backward = torch.minimum(backward, d2.min(dim=0).values)
-    return float(forward.mean() + backward.mean())
+        dist = torch.cdist(p[start : start + chunk], t)
+        forward[start : start + chunk] = dist.min(dim=1).values
+        backward = torch.minimum(backward, dist.min(dim=0).values)
+    return float(forward.double().square().mean() + backward.double().square().mean())
 
 
 def best_of(fn, repeats: int) -> tuple[float, object]:

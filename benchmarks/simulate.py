@@ -27,9 +27,9 @@ import numba
 import numpy as np
 
 from stages.simulate.config import SimulateParams, preset_params
-from stages.simulate.drive import build_world, labelled_objects, render_scan, scene_primitives, simulate_drive
+from stages.simulate.drive import build_world, labelled_objects, render_scan, scene_primitives
 from stages.simulate.raycast import cast_scan, ray_directions
-from stages.simulate.writer import prepare_root, write_drive
+from stages.simulate.writer import prepare_root, simulate_and_write_drive
 
 
 def _profile(label: str, params: SimulateParams, frames: int) -> dict:
@@ -65,7 +65,7 @@ def _profile(label: str, params: SimulateParams, frames: int) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         prepare_root(tmp, params)
-        write_drive(simulate_drive(params, 1), tmp, params)
+        simulate_and_write_drive(params, 1, tmp)
         drive_s = time.perf_counter() - t0
         drive_bytes = sum(p.stat().st_size for p in Path(tmp).rglob("*") if p.is_file())
     return {

@@ -14,15 +14,23 @@ import os
 from prefect import flow, task
 from prefect.cache_policies import NO_CACHE
 
+from stages.core.compute import dask_client
 from stages.core.config import StageParams, pick_preset
 from stages.core.store import ArtifactStore
 from stages.baselines.stage import BaselineParams, run_baseline
 from stages.evaluate.scans import ScanEvalParams, run_evaluate_scans
+from stages.evaluate.trajectory_report import TrajectoryEvalParams, run_evaluate_trajectories
 from stages.ingest.stage import IngestParams, run_ingest, run_subset, split_names
-from stages.simulate import preset_params, run_simulate
+from stages.simulate import SimulateParams, preset_params, run_simulate
+from stages.spfnet.config import TrainParams
 from stages.spfnet.forecast import ForecastParams, run_forecast
 from stages.spfnet.presets import get_preset as train_preset
 from stages.spfnet.train import run_train
+from stages.track.stage import TrackParams
+from stages.trajectories.stage import ForecastParams as TrajectoryForecastParams
+from stages.trajectories.stage import TrainForecasterParams, run_train_trajectory_forecaster
+
+from flows.detect_then_forecast import DetectThenForecastParams, run_detect_then_forecast
 
 
 class ReproduceConfig(StageParams):
@@ -39,6 +47,19 @@ class ReproduceConfig(StageParams):
     baselines: tuple[str, ...] = ("identity", "gt-ego", "align-icp", "est-ego", "sceneflow")
     horizons: tuple[float, ...] = (1.0, 3.0)
     """Report horizons in seconds."""
+    drives: int | None = None
+    """Number of simulated drives (None: the simulate preset's)."""
+    frames_per_drive: int | None = None
+    """Frames per simulated drive (None: the simulate preset's)."""
+    epochs: int | None = None
+    """SPFNet training epochs (None: the training preset's)."""
+
+    def simulate_params(self) -> SimulateParams:
+        overrides = {"drives": self.drives, "frames_per_drive": self.frames_per_drive}
+        return preset_params(self.simulate).model_copy(update={k: v for k, v in overrides.items() if v})
+
+    def train_params(self) -> TrainParams:
+        return train_preset(self.train, **({"epochs": self.epochs} if self.epochs else {}))
 
 
 PRESETS: dict[str, ReproduceConfig] = {
@@ -55,9 +76,9 @@ PRESETS: dict[str, ReproduceConfig] = {
 
 
 @task(cache_policy=NO_CACHE)
-def simulate_task(preset: str, raw_dir: str, dask_address: str | None) -> str:
-    """Write the simulated drives of ``preset`` (existing drives are left as they are)."""
-    run_simulate(preset_params(preset), raw_dir, dask_address)
+def simulate_task(params: SimulateParams, raw_dir: str, dask_address: str | None) -> str:
+    """Write the simulated drives (existing drives are left as they are)."""
+    run_simulate(params, raw_dir, dask_address)
     return raw_dir
 
 
@@ -79,8 +100,8 @@ def split_task(store_uri: str, dataset: str, test_sequences: int) -> tuple[str, 
 
 
 @task(cache_policy=NO_CACHE)
-def train_task(store_uri: str, preset: str, dataset: str, nproc: int) -> str:
-    return run_train(ArtifactStore(store_uri), train_preset(preset), dataset, nproc=nproc).version
+def train_task(store_uri: str, params: TrainParams, dataset: str, nproc: int) -> str:
+    return run_train(ArtifactStore(store_uri), params, dataset, nproc=nproc).version
 
 
 @task(cache_policy=NO_CACHE)
@@ -103,6 +124,45 @@ def evaluate_scans_task(
     return run_evaluate_scans(ArtifactStore(store_uri), params, forecasts).version
 
 
+@task(cache_policy=NO_CACHE)
+def train_forecaster_task(store_uri: str, params: TrainForecasterParams, dataset: str) -> str:
+    return run_train_trajectory_forecaster(ArtifactStore(store_uri), params, dataset).version
+
+
+@task(cache_policy=NO_CACHE)
+def detect_then_forecast_task(store_uri: str, params: DetectThenForecastParams, dataset: str) -> str:
+    """Trajectories of the detect-then-forecast pipeline on ground-truth boxes (the oracle upper bound)."""
+    return run_detect_then_forecast(ArtifactStore(store_uri), params, dataset, None).version
+
+
+@task(cache_policy=NO_CACHE)
+def evaluate_trajectories_task(store_uri: str, gt: str, predictions: dict[str, str], out_dir: str) -> str:
+    """AADE/AFDE of every method; the JSON report and the ADE-over-recall plot are copied to ``out_dir``."""
+    store = ArtifactStore(store_uri)
+    report = run_evaluate_trajectories(store, TrajectoryEvalParams(), gt, predictions)
+    os.makedirs(out_dir, exist_ok=True)
+    for name in report.files:
+        with open(os.path.join(out_dir, name), "wb") as f:
+            f.write(report.read_bytes(name))
+    return report.version
+
+
+def trajectory_methods(past: int, future: int, lstm: str, stochastic: str) -> dict[str, DetectThenForecastParams]:
+    """The detect-then-forecast methods compared, by report name, all tracking ground-truth boxes."""
+    track = TrackParams(past_frames=past, future_frames=future, detections="oracle")
+    lstm_params = TrajectoryForecastParams(forecaster="lstm")
+    return {
+        "oracle-tracks+CV": DetectThenForecastParams(track=track),
+        "oracle-tracks+LSTM": DetectThenForecastParams(track=track, forecast=lstm_params, model_version=lstm),
+        "oracle-tracks+S-LSTM(K=1)": DetectThenForecastParams(
+            track=track, forecast=lstm_params, model_version=stochastic
+        ),
+        "oracle-tracks+S-LSTM(K=20)": DetectThenForecastParams(
+            track=track, forecast=lstm_params.model_copy(update={"num_samples": 20}), model_version=stochastic
+        ),
+    }
+
+
 def default_raw_dir(store_uri: str, simulate_preset: str) -> str:
     """Where simulated drives go by default: ``<store>/_raw/<preset>`` for a local store."""
     store = ArtifactStore(store_uri)
@@ -111,40 +171,70 @@ def default_raw_dir(store_uri: str, simulate_preset: str) -> str:
     return os.path.join(store.root, "_raw", simulate_preset)
 
 
-@flow(name="spf2-reproduce", log_prints=True)
-def reproduce(
-    preset: str = "tiny",
-    store: str = "data/",
-    raw_dir: str | None = None,
-    out_dir: str = "reports",
-    nproc: int = 1,
-    dask_address: str | None = None,
+def run_pipeline(
+    config: ReproduceConfig, store: str, raw: str, report_dir: str, nproc: int, address: str
 ) -> dict[str, object]:
-    """Run the whole pipeline of ``preset``; returns the artifact versions and the report folder."""
-    config = pick_preset(PRESETS, preset, "reproduce")
-    raw = raw_dir or default_raw_dir(store, config.simulate)
-    report_dir = os.path.join(out_dir, preset)
-    simulate_task(config.simulate, raw, dask_address)
-    dataset = ingest_task(store, raw, config.range_map, dask_address)
+    """The stage calls of the flow, all data-parallel ones on the Dask scheduler at ``address``."""
+    simulate_task(config.simulate_params(), raw, address)
+    dataset = ingest_task(store, raw, config.range_map, address)
     train_set, test_set = split_task(store, dataset, config.test_sequences)
-    model = train_task(store, config.train, train_set, nproc)
-    window = train_preset(config.train).window
-    forecasts = [forecast_task(store, model, test_set, dask_address)]
+    train_params = config.train_params()
+    model = train_task(store, train_params, train_set, nproc)
+    window = train_params.window
+    forecasts = [forecast_task(store, model, test_set, address)]
     forecasts += [
-        baseline_task(store, method, window.past, window.future, test_set, dask_address)
+        baseline_task(store, method, window.past, window.future, test_set, address)
         for method in config.baselines
     ]
-    scans = evaluate_scans_task(store, forecasts, config.horizons, os.path.join(report_dir, "scans"), dask_address)
-    summary = {
-        "preset": preset,
+    scans = evaluate_scans_task(store, forecasts, config.horizons, os.path.join(report_dir, "scans"), address)
+    lstm, stochastic = (
+        train_forecaster_task(
+            store,
+            TrainForecasterParams(past_frames=window.past, future_frames=window.future, stochastic=flag),
+            train_set,
+        )
+        for flag in (False, True)
+    )
+    methods = trajectory_methods(window.past, window.future, lstm, stochastic)
+    predictions = {name: detect_then_forecast_task(store, params, test_set) for name, params in methods.items()}
+    trajectories = evaluate_trajectories_task(
+        store, next(iter(predictions.values())), predictions, os.path.join(report_dir, "trajectories")
+    )
+    return {
         "dataset": dataset,
         "train_dataset": train_set,
         "test_dataset": test_set,
         "model": model,
         "forecasts": forecasts,
         "scan_report": scans,
+        "trajectory_forecasters": {"lstm": lstm, "stochastic-lstm": stochastic},
+        "trajectories": predictions,
+        "trajectory_report": trajectories,
         "report_dir": report_dir,
     }
+
+
+@flow(name="spf2-reproduce", log_prints=True)
+def reproduce(
+    preset: str = "tiny",
+    config: ReproduceConfig | None = None,
+    store: str = "data/",
+    raw_dir: str | None = None,
+    out_dir: str = "reports",
+    nproc: int = 1,
+    dask_address: str | None = None,
+) -> dict[str, object]:
+    """Run the whole pipeline of ``preset`` (or of ``config`` when given, named ``preset``).
+
+    Returns the artifact versions of every stage and the report folder.
+    """
+    config = config or pick_preset(PRESETS, preset, "reproduce")
+    raw = raw_dir or default_raw_dir(store, config.simulate)
+    report_dir = os.path.join(out_dir, preset)
+    with dask_client(dask_address) as client:
+        address = dask_address or client.scheduler.address
+        summary = run_pipeline(config, store, raw, report_dir, nproc, address)
+    summary = {"preset": preset, **summary}
     write_summary(report_dir, summary)
     return summary
 

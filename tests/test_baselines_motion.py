@@ -2,9 +2,9 @@
 
 import numpy as np
 import pytest
+from scan_world import STATIC_BOXES, cast_scan, sensor_poses
 from scipy.spatial.transform import Rotation
 
-from scan_world import STATIC_BOXES, cast_scan, sensor_poses
 from stages.baselines.flow import FlowConfig, cluster_motions
 from stages.baselines.icp import IcpConfig, pairwise_motions, scan_odometry
 from stages.baselines.methods import MethodConfig, forecast_scans
@@ -85,7 +85,7 @@ def test_cluster_flow_finds_the_moving_car() -> None:
     rng = np.random.default_rng(1)
     previous = cast_scan(pose, np.vstack([STATIC_BOXES, car]), SPEC, rng)
     last = cast_scan(pose, np.vstack([STATIC_BOXES, car + [0.6, 0, 0, 0.6, 0, 0]]), SPEC, rng)
-    labels, motions = cluster_motions(last, previous, FlowConfig(), IcpConfig())
+    _labels, motions = cluster_motions(last, previous, FlowConfig(), IcpConfig())
     shifts = [m[:3, 3] for m in motions]
     assert any(abs(s[0] - 0.6) < 0.15 and abs(s[1]) < 0.1 for s in shifts)
 

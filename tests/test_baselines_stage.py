@@ -4,9 +4,9 @@ import json
 
 import numpy as np
 import pytest
+from scan_world import make_dataset, make_sequence
 
 import schemas.forecasts  # noqa: F401
-from scan_world import make_dataset, make_sequence
 from schemas.forecasts import forecasts_arrays, shard_names, table_spec_json
 from stages.baselines.stage import BaselineParams, run_baseline
 from stages.core.errors import InputError
@@ -28,7 +28,7 @@ def toy(tmp_path_factory):
 
 
 def params(method: str, **extra) -> BaselineParams:
-    values = dict(method=method, past=3, future=3, stride=2, shard_windows=2, processes=False, workers=1)
+    values = {"method": method, "past": 3, "future": 3, "stride": 2, "shard_windows": 2, "processes": False, "workers": 1}
     return BaselineParams(**{**values, **extra})
 
 

@@ -54,9 +54,9 @@ def frames_frame() -> pd.DataFrame:
         for window in range(2):
             for step in (1, 2, 3):
                 cd = base * step + window
-                rows.append(dict(method=method, forecast=forecast, sequence="s", origin_frame=window, step=step,
-                                 frame=window + step, seconds=0.1 * step, cd=cd, cd_sum=10 * cd, emd=cd / 2,
-                                 pred_points=5, true_points=5))
+                rows.append({"method": method, "forecast": forecast, "sequence": "s", "origin_frame": window, "step": step,
+                                 "frame": window + step, "seconds": 0.1 * step, "cd": cd, "cd_sum": 10 * cd, "emd": cd / 2,
+                                 "pred_points": 5, "true_points": 5})
     rows[0].update(cd=np.nan, cd_sum=np.nan, emd=np.nan)  # one empty prediction
     return pd.DataFrame(rows)
 

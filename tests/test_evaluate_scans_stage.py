@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
-
 from scan_world import make_dataset, make_sequence
+
 from schemas.forecasts import forecasts_table, shard_name
 from stages.baselines.stage import BaselineParams, run_baseline
 from stages.core.config import StageParams
@@ -36,7 +36,7 @@ def toy(tmp_path_factory):
     return store, dataset, versions
 
 
-FAST = dict(processes=False, workers=1, emd_points=256, horizons=(0.2, 0.4))
+FAST = {"processes": False, "workers": 1, "emd_points": 256, "horizons": (0.2, 0.4)}
 
 
 def test_report_files_records_and_gt_ego_beats_identity(toy, tmp_path) -> None:

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 import torch
+from scan_world import make_dataset, make_sequence
 
 import schemas.forecasts  # noqa: F401
-from scan_world import make_dataset, make_sequence
 from schemas.forecasts import forecasts_arrays, shard_names, table_spec_json
 from stages.core.errors import InputError
 from stages.core.store import ArtifactStore
@@ -43,7 +43,7 @@ def toy(tmp_path_factory):
     return store, make_dataset(store, SPEC, sequences)
 
 
-FAST = dict(processes=False, workers=1, device="cpu", shard_windows=2, batch_size=3)
+FAST = {"processes": False, "workers": 1, "device": "cpu", "shard_windows": 2, "batch_size": 3}
 
 
 def test_range_model_forecasts_every_window_batched_like_a_direct_call(toy) -> None:

@@ -24,7 +24,13 @@ from stages.ingest.oxts import read_kitti_timestamps
 from stages.simulate import writer
 from stages.simulate.config import preset_params
 from stages.simulate.drive import labelled_objects, render_scan, scene_primitives, simulate_drive
-from stages.simulate.writer import drive_folder_name, prepare_root, sweep_temporary, write_drive
+from stages.simulate.writer import (
+    drive_folder_name,
+    prepare_root,
+    simulate_and_write_drive,
+    sweep_temporary,
+    write_drive,
+)
 
 FRAMES = 20
 
@@ -61,7 +67,7 @@ def test_layout_and_formats(written):
     stamps = read_kitti_timestamps(folder / "velodyne_points" / "timestamps.txt")
     assert np.allclose(np.diff(stamps), 0.1, atol=1e-6)
     first = (folder / "velodyne_points" / "timestamps.txt").read_text().splitlines()[0]
-    assert first == "2030-01-01 10:10:00.000000000"
+    assert first == "2030-01-01 08:01:00.000000000"
     calib = parse_calib_file(folder.parent / "calib_imu_to_velo.txt")
     assert calib["R"].shape == (9,) and calib["T"].shape == (3,)
     assert {"P_rect_02", "R_rect_00"} <= set(parse_calib_file(folder.parent / "calib_cam_to_cam.txt"))
@@ -117,6 +123,43 @@ def test_tracklet_boxes_match_the_objects(written):
         assert np.array_equal(points[:, :3], drive.scans[frame][:, :3])  # intensity noise aside
         assert set(np.unique(owner[owner >= 0])) <= set(matched), "an object with points but no box"
         assert len(matched) == len(set(matched)) > 3
+        # boxes are upright in the world, the Velodyne tilts with the body: allow that tilt over half a box
+        tilt = np.arccos(np.clip(world.velo_poses[frame, 2, 2], -1.0, 1.0))
+        assert tilt < 0.03
+        for box, k in zip(got, matched):
+            margin = 0.5 * max(box[3], box[5]) * np.sin(tilt) + 1e-3
+            assert _inside(points[owner == k, :3], box, margin).all(), "an object's point outside its box"
+
+
+def test_labelled_tracks_are_smooth_in_the_world(written):
+    """Tracks read back (boxes through the reader's poses into the world) have bounded accel and yaw rate."""
+    _, _, _, reader = written
+    # world = the first scan's Velodyne frame, which is level (the devkit's world, the first IMU frame, is
+    # tilted by the rig calibration)
+    boxes, poses, dt = reader.read_boxes(), _relative(reader.poses), 0.1
+    moving = 0
+    for track in np.unique(boxes.track_id):
+        rows = boxes.track_id == track
+        frames, b = boxes.frame[rows], boxes.boxes[rows]
+        centre = np.einsum("fij,fj->fi", poses[frames, :3, :3], b[:, :3]) + poses[frames, :3, 3]
+        heading = np.einsum("fij,fj->fi", poses[frames, :3, :3], np.c_[np.cos(b[:, 6]), np.sin(b[:, 6]), 0 * b[:, 6]])
+        yaw = np.unwrap(np.arctan2(heading[:, 1], heading[:, 0]))
+        if len(frames) < 3:
+            continue
+        velocity = np.diff(centre[:, :2], axis=0) / dt
+        moving += bool(np.linalg.norm(velocity, axis=1).max() > 0.5)
+        assert np.linalg.norm(np.diff(velocity, axis=0) / dt, axis=1).max() < 8.0
+        assert np.abs(np.diff(yaw) / dt).max() < 1.0
+        assert np.ptp(centre[:, 2]) < 0.05  # on flat ground the box centre height stays put
+    assert moving >= 2
+
+
+def _inside(xyz: np.ndarray, box: np.ndarray, margin: float) -> np.ndarray:
+    """Whether points (N,3) lie in box x y z l w h yaw (z = centre), grown by `margin` metres."""
+    c, s = np.cos(box[6]), np.sin(box[6])
+    d = xyz - box[:3]
+    local = np.c_[c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]]
+    return np.all(np.abs(local) <= box[3:6] / 2 + margin, axis=1)
 
 
 @pytest.mark.parametrize("frame", [0, FRAMES - 1])
@@ -165,7 +208,7 @@ def test_same_seed_same_bytes_other_seed_other_scene(tmp_path, written):
     params, _, folder, _ = written
     again = tmp_path / "again"
     prepare_root(again, params)
-    copy = write_drive(simulate_drive(params, 1), again, params)
+    copy = simulate_and_write_drive(params, 1, again)  # streamed to disk
     assert _digest(copy) == _digest(folder)
     other_params = _params(seed=1)
     other = simulate_drive(other_params, 1)
@@ -183,11 +226,10 @@ def test_a_crash_leaves_no_half_drive(tmp_path, monkeypatch):
     prepare_root(tmp_path, params)
 
     def crash(drive, folder, period_s):
-        (folder / "velodyne_points").mkdir()
-        (folder / "velodyne_points" / "partial.bin").write_bytes(b"1234")
+        (folder / "velodyne_points" / "partial.txt").write_bytes(b"1234")
         raise KeyboardInterrupt("killed while writing")
 
-    monkeypatch.setattr(writer, "_write_drive_files", crash)
+    monkeypatch.setattr(writer, "_write_metadata", crash)
     with pytest.raises(KeyboardInterrupt):
         write_drive(drive, tmp_path, params)
     assert sorted(p.name for p in (tmp_path / params.date).iterdir()) == [

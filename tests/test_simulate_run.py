@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 import typer
+from dask.distributed import LocalCluster
 from typer.testing import CliRunner
 
 from flows.commands import simulate as simulate_command
@@ -44,7 +45,8 @@ def test_adding_drives_leaves_existing_ones_untouched(tmp_path):
     before = {p: _digest(Path(p)) for p in written}
     mtimes = {p: Path(p).stat().st_mtime_ns for p in written}
     assert run_simulate(_small(2), str(out), n_workers=1, processes=False) == []  # nothing missing
-    added = run_simulate(_small(3), str(out), n_workers=1, processes=False)
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+        added = run_simulate(_small(3), str(out), dask_address=cluster.scheduler_address)
     assert [Path(p).name for p in added] == ["2030_01_01_drive_0003_sync"]
     assert {p: _digest(Path(p)) for p in written} == before
     assert {p: Path(p).stat().st_mtime_ns for p in written} == mtimes

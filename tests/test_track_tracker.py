@@ -1,9 +1,11 @@
 """Tracker behaviour: identities on clean boxes, crossings, occlusion gaps, empty frames, heading flips."""
 
 import numpy as np
+import pyarrow as pa
 import pytest
 
-from stages.track.sequences import track_sequence
+from schemas.tables import BOXES, boxes_table
+from stages.track.sequences import track_boxes_table, track_sequence
 from stages.track.tracker import Tracker, TrackerConfig
 
 
@@ -128,3 +130,34 @@ def test_two_stage_association_low_scores_only_update():
     assert tracker.num_tracks == 1
     out = tracker.update(np.array([car(0.2, 0), car(30, 0)]), np.array([0.9, 0.9]))
     assert sorted(out.ids) == [1, 2]
+
+
+def test_track_boxes_table_assigns_ids_per_sequence_and_category():
+
+    def seq(name):
+        rows = [(f, "Car", car(1.0 * f, 0.0)) for f in range(6)] + [
+            (f, "Cyclist", car(0.0, 10 + 0.2 * f)) for f in range(6)
+        ]
+        rows = [r for r in rows if r[0] != 3]  # frame 3 has no detections at all
+        return boxes_table(
+            name,
+            [r[0] for r in rows],
+            np.full(len(rows), -1),
+            [r[1] for r in rows],
+            np.array([r[2] for r in rows]),
+            np.full(len(rows), 0.8),
+        )
+
+    table = pa.concat_tables([seq("a"), seq("b")])
+    out = track_boxes_table(table, TrackerConfig(min_hits=1, max_age=2, report_missed=1))
+    assert out.schema.equals(BOXES, check_metadata=False)
+    rows = out.to_pylist()
+    for name in ("a", "b"):
+        ids = {r["category"]: set() for r in rows if r["sequence"] == name}
+        for r in rows:
+            if r["sequence"] == name:
+                ids[r["category"]].add(r["track_id"])
+        assert ids == {"Car": {1}, "Cyclist": {2}}
+        assert sorted({r["frame"] for r in rows if r["sequence"] == name}) == [0, 1, 2, 3, 4, 5]  # 3 coasted
+    only_cars = track_boxes_table(table, TrackerConfig(min_hits=1), categories=["Car"])
+    assert set(only_cars.column("category").to_pylist()) == {"Car"}

@@ -6,6 +6,8 @@ points of the earlier scan into the sensor frame of the later one.
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import open3d as o3d
 from pydantic import BaseModel, ConfigDict
@@ -74,7 +76,7 @@ def pairwise_motions(scans: list[np.ndarray], config: IcpConfig) -> np.ndarray:
     """
     motions = []
     guess = np.eye(4)
-    for earlier, later in zip(scans[:-1], scans[1:], strict=True):
+    for earlier, later in itertools.pairwise(scans):
         guess = register_point_to_point(earlier, later, config, guess)
         motions.append(guess)
     return np.stack(motions)

@@ -97,7 +97,7 @@ def read_frames_slice(sequence: Artifact, first: int, last: int) -> pa.Table:
 
 def read_points_by_frame(sequence: Artifact, frames: list[int]) -> dict[int, np.ndarray]:
     """Raw scans of the given frames: {frame: (K,3) float32 x y z metres in its sensor frame}."""
-    wanted = sorted(set(int(f) for f in frames))
+    wanted = sorted({int(f) for f in frames})
     table = sequence.read_table(
         "points.parquet", columns=["frame", "x", "y", "z"], filters=[("frame", "in", wanted)]
     )

@@ -132,17 +132,17 @@ def score_row(
     """Score forecasts row ``i``; an empty predicted or true cloud gets None metrics."""
     pred = unproject(rows["range"][i], rows["mask"][i], spec)
     true = truths.get(int(rows["frame"][i]), np.zeros((0, 3)))
-    key = dict(
-        method=str(rows["method"][i]),
-        forecast=forecast.version,
-        sequence=str(rows["sequence"][i]),
-        origin_frame=int(rows["origin_frame"][i]),
-        step=int(rows["step"][i]),
-        frame=int(rows["frame"][i]),
-        seconds=float(rows["seconds"][i]),
-        pred_points=len(pred),
-        true_points=len(true),
-    )
+    key = {
+        "method": str(rows["method"][i]),
+        "forecast": forecast.version,
+        "sequence": str(rows["sequence"][i]),
+        "origin_frame": int(rows["origin_frame"][i]),
+        "step": int(rows["step"][i]),
+        "frame": int(rows["frame"][i]),
+        "seconds": float(rows["seconds"][i]),
+        "pred_points": len(pred),
+        "true_points": len(true),
+    }
     if len(pred) == 0 or len(true) == 0:
         return FrameScore(cd=None, cd_sum=None, emd=None, **key)
     values = frame_metrics(pred, true, emd_points, row_seed(seed, key["sequence"], key["origin_frame"], key["step"]))

@@ -40,7 +40,7 @@ def step_records(frames: pd.DataFrame) -> list[dict]:
                 "cd": _clean(scored["cd"].mean()),
                 "cd_sum": _clean(scored["cd_sum"].mean()),
                 "emd": _clean(scored["emd"].mean()),
-                "frames": int(len(scored)),
+                "frames": len(scored),
                 "empty": int(len(group) - len(scored)),
             }
         )
@@ -82,7 +82,7 @@ def _setting(setting: str, horizon: float, method: str, forecast: str, rows: pd.
         "cd": _clean(scored["cd"].mean()),
         "cd_sum": _clean(scored["cd_sum"].mean()),
         "emd": _clean(scored["emd"].mean()),
-        "frames": int(len(scored)),
+        "frames": len(scored),
         "empty": int(len(rows) - len(scored)),
     }
 
@@ -169,15 +169,15 @@ def report_markdown(
     parts = [
         "# Scan forecasting: Chamfer distance and EMD (Table 1 layout)\n",
         f"Truth: {truth_text}. Predictions: each forecast range map unprojected at its valid mask pixels.\n",
-        "CD: mean over predicted points of the squared distance to the nearest true point plus mean over "
+        ("CD: mean over predicted points of the squared distance to the nearest true point plus mean over "
         "true points of the squared distance to the nearest predicted point (m^2; cKDTree both ways). "
-        "`cd_sum` in the JSON is the paper's sum form.\n",
-        f"EMD: exact one-to-one assignment (Hungarian, scipy linear_sum_assignment) between random "
+        "`cd_sum` in the JSON is the paper's sum form.\n"),
+        (f"EMD: exact one-to-one assignment (Hungarian, scipy linear_sum_assignment) between random "
         f"subsamples of {emd_points} points of each cloud (fewer when a cloud is smaller: both take the "
         f"smaller size), drawn without replacement with a seed derived from ({seed}, sequence, origin "
-        "frame, step); value = mean matched Euclidean distance (m).\n",
-        "Settings: `<dataset>-<h>s` averages every forecast frame up to h seconds ahead; "
-        "`<dataset>-avg` averages all forecast steps. Best value per row in bold.\n",
+        "frame, step); value = mean matched Euclidean distance (m).\n"),
+        ("Settings: `<dataset>-<h>s` averages every forecast frame up to h seconds ahead; "
+        "`<dataset>-avg` averages all forecast steps. Best value per row in bold.\n"),
         table_markdown(table),
         "## Findings\n",
         *(f"- {line}" for line in findings(settings) or ["No non-baseline method was scored."]),

@@ -235,7 +235,7 @@ def run_evaluate_scans(store: ArtifactStore, params: ScanEvalParams, forecast_ve
             writer.write_bytes(name, data)
         writer.set_meta("truth", params.truth)
         writer.set_meta("methods", sorted(frames["method"].unique()))
-        writer.set_meta("frames", int(len(frames)))
+        writer.set_meta("frames", len(frames))
 
     artifact = store.run_stage(STAGE, CODE_VERSION, params, [fi.artifact.version for fi in inputs], build)
     if params.out_dir:

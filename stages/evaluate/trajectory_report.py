@@ -6,12 +6,10 @@ import io
 import json
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import pyarrow as pa
 import pyarrow.parquet as pq
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 from pydantic import BaseModel, ConfigDict, Field
 
 from schemas.trajectories import GROUND_TRUTH_FILE, PREDICTIONS_FILE
@@ -38,7 +36,9 @@ class TrajectoryEvalParams(BaseModel):
 
 def plot_ade_over_recall(report: dict, title: str = "ADE over recall") -> bytes:
     """PNG of every method's ADE-over-recall curve (paper Figure 3, right), common recall marked."""
-    fig, ax = plt.subplots(figsize=(5.0, 3.6), dpi=120)
+    fig = Figure(figsize=(5.0, 3.6), dpi=120)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
     for name, method in report["methods"].items():
         curve = method["curve"]
         if curve:
@@ -54,7 +54,6 @@ def plot_ade_over_recall(report: dict, title: str = "ADE over recall") -> bytes:
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
-    plt.close(fig)
     return buf.getvalue()
 
 

@@ -18,6 +18,8 @@ BOX_DIM = 7
 _EPS = 1e-9
 # corner signs (length, width) in counter-clockwise order
 _CORNER_SIGNS = np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]])
+_NEXT_CORNER = np.array([1, 2, 3, 0])
+_NEXT_VERTEX = np.r_[1:24, 0]  # 24 candidate vertices of an intersection polygon, cyclic
 
 
 def check_boxes(boxes: np.ndarray, name: str = "boxes") -> np.ndarray:
@@ -82,9 +84,9 @@ def bev_intersection_pairs(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarr
     in_b = _inside(ca, boxes_b)
     # edges p + t r (of A) and q + u s (of B), all 4 x 4 combinations: (P, 4, 4, 2)
     p = ca[:, :, None, :]
-    r = (np.roll(ca, -1, axis=1) - ca)[:, :, None, :]
+    r = (ca[:, _NEXT_CORNER] - ca)[:, :, None, :]
     q = cb[:, None, :, :]
-    s = (np.roll(cb, -1, axis=1) - cb)[:, None, :, :]
+    s = (cb[:, _NEXT_CORNER] - cb)[:, None, :, :]
     denom = _cross(r, s)
     qp = q - p
     ok = np.abs(denom) > _EPS
@@ -100,11 +102,11 @@ def bev_intersection_pairs(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarr
     rel = points - centre[:, None, :]
     angle = np.where(valid, np.arctan2(rel[..., 1], rel[..., 0]), np.inf)
     order = np.argsort(angle, axis=1)
-    rel = np.take_along_axis(rel, order[..., None], axis=1)
+    rel = rel[np.arange(num)[:, None], order]
     # vertices past the valid ones repeat the first one: they add nothing to the shoelace sum
     slot = np.arange(points.shape[1])[None, :]
     rel = np.where((slot < count[:, None])[..., None], rel, rel[:, :1, :])
-    area = 0.5 * np.abs(_cross(rel, np.roll(rel, -1, axis=1)).sum(axis=1))
+    area = 0.5 * np.abs(_cross(rel, rel[:, _NEXT_VERTEX]).sum(axis=1))
     return np.where(count >= 3, area, 0.0)
 
 

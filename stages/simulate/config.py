@@ -76,9 +76,9 @@ SENSOR_PROFILES: dict[str, SensorProfile] = {
 class StreetParams(StageParams):
     """Geometry of the street grid and density of its static furniture."""
 
-    block_size: float = Field(default=90.0, gt=40)
+    block_size: float = Field(default=90.0, ge=70)
     """Distance between neighbouring junctions (metres)."""
-    grid_half_size: int = Field(default=4, ge=1)
+    grid_half_size: int = Field(default=4, ge=2)
     """Junctions span indices -grid_half_size..grid_half_size on both axes."""
     lanes_per_direction: int = Field(default=2, ge=1)
     lane_width: float = Field(default=3.5, gt=2.5)
@@ -111,7 +111,7 @@ class TrafficParams(StageParams):
     lane_change_probability: float = Field(default=0.3, ge=0, le=1)
     """Probability per block that a car changes lane when it need not."""
     spawn_radius: float = Field(default=120.0, gt=0)
-    """Cars and pedestrians start within this distance (metres) of the ego route."""
+    """Cars and pedestrians start within this distance (metres) of the part of the route the ego drives."""
 
 
 class SimulateParams(StageParams):
@@ -134,18 +134,21 @@ class SimulateParams(StageParams):
 
 
 PRESETS: dict[str, SimulateParams] = {
+    # tiny: 3 drives x 6 s, about 50 MB, seconds to make (tests, demo); kitti-like: 10 drives x 30 s of
+    # HDL-64E at 10 Hz, about 0.6 GB per drive; nuscenes-like: 20 drives x 20 s of HDL-32E at 20 Hz
+    # (keyframes every 0.5 s), about 0.2 GB per drive. `--drives K` adds more.
     "tiny": SimulateParams(
         preset="tiny", sensor=SENSOR_PROFILES["tiny"], drives=3, frames_per_drive=60,
         streets=StreetParams(grid_half_size=2),
-        traffic=TrafficParams(moving_cars=8, pedestrians=6, spawn_radius=80.0),
+        traffic=TrafficParams(moving_cars=10, pedestrians=8, spawn_radius=60.0),
     ),
     "kitti-like": SimulateParams(
-        preset="kitti-like", sensor=SENSOR_PROFILES["hdl64"], drives=20, frames_per_drive=300,
-        traffic=TrafficParams(moving_cars=24, pedestrians=16),
+        preset="kitti-like", sensor=SENSOR_PROFILES["hdl64"], drives=10, frames_per_drive=300,
+        traffic=TrafficParams(moving_cars=24, pedestrians=16, spawn_radius=80.0),
     ),
     "nuscenes-like": SimulateParams(
         preset="nuscenes-like", sensor=SENSOR_PROFILES["hdl32"], drives=20, frames_per_drive=400,
-        traffic=TrafficParams(moving_cars=20, pedestrians=24),
+        traffic=TrafficParams(moving_cars=20, pedestrians=24, spawn_radius=70.0),
     ),
 }
 

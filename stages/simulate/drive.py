@@ -6,21 +6,22 @@ what a Velodyne-equipped car would record. `simulate_drive` does all of it in me
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 
 import numpy as np
 
 from stages.geometry.poses import (
-    imu_poses_to_velo,
     lat_to_scale,
     latlon_to_mercator,
     mercator_to_latlon,
     poses_to_oxts_fields,
     rpy_to_rotation,
+    velo_poses_to_imu,
 )
 from stages.simulate.config import SensorProfile, SimulateParams, drive_seed
-from stages.simulate.kitti_format import Tracklet, imu_height, t_velo_imu
+from stages.simulate.kitti_format import VELO_HEIGHT, Tracklet, t_velo_imu
 from stages.simulate.raycast import GROUND_HIT, Primitives, cast_scan, cylinders, ray_directions
 from stages.simulate.roads import plan_route
 from stages.simulate.scene import StaticScene, build_static_scene, car_primitives
@@ -34,7 +35,10 @@ ORIGIN_ALTITUDE = 115.0
 @dataclass(frozen=True)
 class World:
     """Everything of one drive before sensing: frame times (F,) s, the static scene, the traffic (agent 0 =
-    ego) and the ego's IMU->world and Velodyne->world poses (F,4,4), roll and pitch (F,) radians."""
+    ego) and the ego's IMU->world and Velodyne->world poses (F,4,4), body roll and pitch (F,) radians.
+
+    The Velodyne sits level on the car body, VELO_HEIGHT above the road at the ego's path point; the IMU
+    is where KITTI's calibration puts it relative to the Velodyne (so its attitude carries the rig's tilt)."""
 
     number: int
     times: np.ndarray
@@ -65,19 +69,20 @@ def build_world(params: SimulateParams, number: int) -> World:
     sensor, streets, traffic = params.sensor, params.streets, params.traffic
     times = np.arange(params.frames_per_drive) * sensor.period_s
     duration = float(times[-1])
+    start = (int(layout_rng.integers(-1, 2)), int(layout_rng.integers(-1, 2)))
     direction = int(layout_rng.integers(4))
     lane = int(layout_rng.integers(streets.lanes_per_direction))
-    ego_path = plan_route(streets, layout_rng, (0, 0), direction, 20.0, lane,
+    ego_path = plan_route(streets, layout_rng, start, direction, float(layout_rng.uniform(15.0, 40.0)), lane,
                           traffic.ego_speed[1] * 1.1 * duration + 60.0, traffic.lane_change_probability)
     static = build_static_scene(streets, layout_rng, ego_path.xy[::8], sensor.max_range + 10.0)
     substeps = max(1, int(np.ceil(sensor.period_s / SIM_STEP - 1e-9)))
     flow = simulate_traffic(streets, traffic, traffic_rng, ego_path, times, substeps, static.parked)
     roll, pitch = body_attitude(flow.motion, sensor.period_s)
-    imu = np.tile(np.eye(4), (len(times), 1, 1))
-    imu[:, :3, :3] = rpy_to_rotation(roll, pitch, flow.motion.yaw[0])
-    imu[:, :2, 3] = flow.motion.xy[0]
-    imu[:, 2, 3] = imu_height()
-    velo = imu_poses_to_velo(imu, t_velo_imu())
+    velo = np.tile(np.eye(4), (len(times), 1, 1))  # the Velodyne is mounted level on the car body
+    velo[:, :3, :3] = rpy_to_rotation(roll, pitch, flow.motion.yaw[0])
+    velo[:, :2, 3] = flow.motion.xy[0]
+    velo[:, 2, 3] = VELO_HEIGHT
+    imu = velo_poses_to_imu(velo, t_velo_imu())
     return World(number=number, times=times, static=static, traffic=flow, imu_poses=imu, velo_poses=velo,
                  roll=roll, pitch=pitch)
 
@@ -239,13 +244,17 @@ def oxts_packets(world: World, params: SimulateParams) -> np.ndarray:
 
 
 def drive_start_time(params: SimulateParams, number: int) -> datetime:
-    """Recording start of drive `number`: 10:00 on the dataset date plus 10 minutes per drive number."""
-    return datetime.strptime(params.date, "%Y_%m_%d") + timedelta(hours=10, minutes=10 * number)
+    """Recording start of drive `number`: 08:00 on the dataset date plus, per drive number, the drive's
+    duration and half a minute rounded up to whole minutes (drives never overlap)."""
+    duration = (params.frames_per_drive - 1) * params.sensor.period_s
+    slot = int(np.ceil((duration + 30.0) / 60.0))
+    return datetime.strptime(params.date, "%Y_%m_%d") + timedelta(hours=8, minutes=slot * number)
 
 
 @dataclass(frozen=True)
 class Drive:
-    """A simulated drive in memory: the world, its scans (F x (N,4) float32), oxts (F,30), tracklets."""
+    """A simulated drive: the world, its scans (F x (N,4) float32; empty when streamed), oxts (F,30),
+    tracklets and the recording start time."""
 
     world: World
     scans: list[np.ndarray]
@@ -254,8 +263,13 @@ class Drive:
     start: datetime
 
 
-def simulate_drive(params: SimulateParams, number: int) -> Drive:
-    """Simulate drive `number` of a dataset: world, scans, oxts and tracklets (deterministic)."""
+def simulate_drive(params: SimulateParams, number: int,
+                   on_scan: Callable[[int, np.ndarray], None] | None = None) -> Drive:
+    """Simulate drive `number` of a dataset: world, scans, oxts and tracklets (deterministic).
+
+    With `on_scan`, each scan is handed to `on_scan(frame, points)` as soon as it is rendered and not kept
+    (Drive.scans stays empty), so a long drive streams to disk in constant memory.
+    """
     world = build_world(params, number)
     sensor = params.sensor
     noise_rng = np.random.default_rng(drive_seed(params.seed, number).spawn(3)[2])
@@ -264,7 +278,10 @@ def simulate_drive(params: SimulateParams, number: int) -> Drive:
     scans, blocked, counts = [], [], []
     for frame in range(len(world.times)):
         points, owner, frac = render_scan(world, frame, sensor, noise_rng, dirs)
-        scans.append(points)
+        if on_scan is None:
+            scans.append(points)
+        else:
+            on_scan(frame, points)
         blocked.append(frac)
         counts.append(np.bincount(owner[owner >= 0], minlength=n_objects))
     frames = len(world.times)

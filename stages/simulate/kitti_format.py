@@ -68,12 +68,6 @@ def t_velo_imu() -> np.ndarray:
     return t
 
 
-def imu_height() -> float:
-    """Height of the IMU above the road (metres) given the Velodyne height and the rig calibration."""
-    velo_in_imu = -IMU_TO_VELO_R.T @ IMU_TO_VELO_T
-    return VELO_HEIGHT - float(velo_in_imu[2])
-
-
 def _row(values: np.ndarray) -> str:
     return " ".join(f"{v:.6e}" for v in np.ravel(values))
 

@@ -11,8 +11,12 @@ from tqdm import tqdm
 
 from stages.core.compute import dask_client
 from stages.simulate.config import SimulateParams
-from stages.simulate.drive import simulate_drive
-from stages.simulate.writer import existing_drive_numbers, prepare_root, sweep_temporary, write_drive
+from stages.simulate.writer import (
+    existing_drive_numbers,
+    prepare_root,
+    simulate_and_write_drive,
+    sweep_temporary,
+)
 
 log = logging.getLogger(__name__)
 
@@ -22,7 +26,7 @@ CODE_VERSION = "1"
 
 def simulate_and_write(params: SimulateParams, number: int, out_dir: str) -> str:
     """One Dask task: simulate drive `number` and write it atomically; returns its folder."""
-    return str(write_drive(simulate_drive(params, number), out_dir, params))
+    return str(simulate_and_write_drive(params, number, out_dir))
 
 
 def run_simulate(params: SimulateParams, out_dir: str, dask_address: str | None = None,

@@ -34,7 +34,8 @@ LOOKAHEAD = np.linspace(1.0, 45.0, 45)
 PED_ACCEL = 0.7
 EGO_SIZE = np.array([4.5, 1.8, 1.5])
 """Size (l, w, h) of the ego car (metres); it is not drawn, but others keep clear of it."""
-PITCH_PER_ACCEL, ROLL_PER_ACCEL, BODY_TIME_CONSTANT = 0.006, 0.006, 0.3
+PITCH_PER_ACCEL, ROLL_PER_ACCEL, BODY_TIME_CONSTANT = 0.004, 0.004, 0.3
+"""Body pitch and roll (rad) per m/s^2 of longitudinal and lateral acceleration, and their lag (s)."""
 
 
 @dataclass(frozen=True)
@@ -234,11 +235,19 @@ def _walk_schedule(rng: np.random.Generator, speed: float, duration: float) -> t
     return np.array(times), np.array(speeds)
 
 
-def _spawn_car(streets: StreetParams, traffic: TrafficParams, rng: np.random.Generator, near: np.ndarray,
-               length: float, cruise: float) -> Agent | None:
-    """A car on a random lane of a random block near the points `near` (M,2), or None if that block is outside."""
+def _candidate_nodes(streets: StreetParams, near: np.ndarray, radius: float) -> np.ndarray:
+    """Junctions (K,2) int within `radius` + one block of any of the points `near` (M,2)."""
     n = streets.grid_half_size
-    node = (int(rng.integers(-n, n + 1)), int(rng.integers(-n, n + 1)))
+    grid = np.stack(np.meshgrid(np.arange(-n, n + 1), np.arange(-n, n + 1), indexing="ij"), -1).reshape(-1, 2)
+    dist = np.linalg.norm(grid[:, None, :] * streets.block_size - near[None, :, :], axis=-1).min(axis=1)
+    return grid[dist <= radius + streets.block_size]
+
+
+def _spawn_car(streets: StreetParams, traffic: TrafficParams, rng: np.random.Generator, near: np.ndarray,
+               nodes: np.ndarray, length: float, cruise: float) -> Agent | None:
+    """A car on a random lane of a block next to one of `nodes` (K,2), or None if that spot is not within the
+    spawn radius of the points `near` (M,2) or its block leaves the grid."""
+    node = tuple(int(v) for v in nodes[rng.integers(len(nodes))])
     direction = int(rng.integers(4))
     if not inside_grid(streets, next_node(node, direction)):
         return None
@@ -253,10 +262,11 @@ def _spawn_car(streets: StreetParams, traffic: TrafficParams, rng: np.random.Gen
 
 
 def _spawn_pedestrian(streets: StreetParams, traffic: TrafficParams, rng: np.random.Generator,
-                      near: np.ndarray) -> Agent | None:
-    """A pedestrian on the sidewalk of a random block side near `near` (M,2), walking along it."""
-    n, block = streets.grid_half_size, streets.block_size
-    node = (int(rng.integers(-n, n + 1)), int(rng.integers(-n, n + 1)))
+                      near: np.ndarray, nodes: np.ndarray) -> Agent | None:
+    """A pedestrian walking along a sidewalk of a block next to one of `nodes` (K,2), or None if not within
+    the spawn radius of `near` (M,2)."""
+    block = streets.block_size
+    node = tuple(int(v) for v in nodes[rng.integers(len(nodes))])
     direction = int(rng.integers(4))
     rh, sw = road_half_width(streets), streets.sidewalk_width
     side = 1.0 if rng.random() < 0.5 else -1.0
@@ -346,19 +356,21 @@ def simulate_traffic(streets: StreetParams, traffic: TrafficParams, rng: np.rand
     duration = float(times[-1])
     dt = (times[1] - times[0]) / substeps
     ego_cruise = float(rng.uniform(*traffic.ego_speed))
-    near = ego_path.xy[:: max(1, len(ego_path.xy) // 200)]
+    driven = ego_path.xy[ego_path.s <= ego_cruise * duration + 20.0]  # where the ego will be
+    near = driven[:: max(1, len(driven) // 200)]
+    nodes = _candidate_nodes(streets, near, traffic.spawn_radius)
     route_length = traffic.car_speed[1] * 1.1 * duration + 60.0
     agents = [Agent("Car", EGO_SIZE, ego_path, ego_cruise, 0.0, 0.6 * ego_cruise, 0.0, 0.0)]
     for _ in range(traffic.moving_cars * 20):
         if sum(a.category == "Car" for a in agents) > traffic.moving_cars:
             break
-        car = _spawn_car(streets, traffic, rng, near, route_length, float(rng.uniform(*traffic.car_speed)))
+        car = _spawn_car(streets, traffic, rng, near, nodes, route_length, float(rng.uniform(*traffic.car_speed)))
         if car is not None and all(np.linalg.norm(car.path.xy[0] - a.path.at(a.s0)[0]) > 12.0 for a in agents):
             agents.append(car)
     for _ in range(traffic.pedestrians * 20):
         if sum(a.category == "Pedestrian" for a in agents) >= traffic.pedestrians:
             break
-        ped = _spawn_pedestrian(streets, traffic, rng, near)
+        ped = _spawn_pedestrian(streets, traffic, rng, near, nodes)
         if ped is not None:
             agents.append(ped)
     schedules = [(_cruise_schedule if a.category == "Car" else _walk_schedule)(rng, a.cruise, duration)

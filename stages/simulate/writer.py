@@ -13,16 +13,20 @@ a half drive; `sweep_temporary` removes the leftovers of crashed writers.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
 import shutil
 import uuid
+from collections.abc import Iterator
 from pathlib import Path
+
+import numpy as np
 
 from stages.core.errors import InputError
 from stages.simulate.config import SimulateParams
-from stages.simulate.drive import Drive
+from stages.simulate.drive import Drive, simulate_drive
 from stages.simulate.kitti_format import (
     OXTS_DATAFORMAT,
     calib_cam_to_cam,
@@ -86,14 +90,17 @@ def prepare_root(root: str | Path, params: SimulateParams) -> None:
             _write_text_atomic(path, text)
 
 
-def _write_drive_files(drive: Drive, folder: Path, period_s: float) -> None:
-    """All files of one drive into `folder` (which must exist and be empty)."""
+def _write_scan(folder: Path, frame: int, points: np.ndarray) -> None:
+    """velodyne_points/data/%010d.bin of one frame."""
+    (folder / "velodyne_points" / "data" / f"{frame:010d}.bin").write_bytes(encode_scan(points))
+
+
+def _write_metadata(drive: Drive, folder: Path, period_s: float) -> None:
+    """Timestamps, oxts packets and their format, and the tracklets of a drive into `folder`."""
     velo, oxts = folder / "velodyne_points", folder / "oxts"
-    (velo / "data").mkdir(parents=True)
     (oxts / "data").mkdir(parents=True)
-    for frame, points in enumerate(drive.scans):
-        (velo / "data" / f"{frame:010d}.bin").write_bytes(encode_scan(points))
-        (oxts / "data" / f"{frame:010d}.txt").write_text(format_oxts(drive.oxts[frame]))
+    for frame, packet in enumerate(drive.oxts):
+        (oxts / "data" / f"{frame:010d}.txt").write_text(format_oxts(packet))
     times = drive.world.times
     (velo / "timestamps.txt").write_text(format_timestamps(drive.start, times))
     (velo / "timestamps_start.txt").write_text(format_timestamps(drive.start, times - period_s / 2))
@@ -103,21 +110,40 @@ def _write_drive_files(drive: Drive, folder: Path, period_s: float) -> None:
     (folder / "tracklet_labels.xml").write_text(format_tracklets(drive.tracklets))
 
 
-def write_drive(drive: Drive, root: str | Path, params: SimulateParams) -> Path:
-    """Write a drive as ROOT/DATE/DATE_drive_NNNN_sync atomically; refuses to replace an existing drive."""
+@contextlib.contextmanager
+def _atomic_drive_folder(root: str | Path, params: SimulateParams, number: int) -> Iterator[Path]:
+    """A temporary folder (with velodyne_points/data) renamed to ROOT/DATE/DATE_drive_NNNN_sync on success,
+    removed on any failure; refuses to replace an existing drive."""
     parent = Path(root) / params.date
-    final = parent / drive_folder_name(params.date, drive.world.number)
+    final = parent / drive_folder_name(params.date, number)
     if final.exists():
         raise InputError(f"{final}: drive already exists; simulated drives are never overwritten")
     tmp = parent / f"{TEMP_PREFIX}{uuid.uuid4().hex}-{final.name}"
-    tmp.mkdir(parents=True)
+    (tmp / "velodyne_points" / "data").mkdir(parents=True)
     try:
-        _write_drive_files(drive, tmp, params.sensor.period_s)
+        yield tmp
         os.rename(tmp, final)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return final
+
+
+def write_drive(drive: Drive, root: str | Path, params: SimulateParams) -> Path:
+    """Write an in-memory drive as ROOT/DATE/DATE_drive_NNNN_sync atomically; returns the folder."""
+    with _atomic_drive_folder(root, params, drive.world.number) as tmp:
+        for frame, points in enumerate(drive.scans):
+            _write_scan(tmp, frame, points)
+        _write_metadata(drive, tmp, params.sensor.period_s)
+    return Path(root) / params.date / drive_folder_name(params.date, drive.world.number)
+
+
+def simulate_and_write_drive(params: SimulateParams, number: int, root: str | Path) -> Path:
+    """Simulate drive `number` and stream it to ROOT/DATE/DATE_drive_NNNN_sync atomically (scans go to disk
+    as they are rendered); the bytes equal `write_drive(simulate_drive(params, number), ...)`."""
+    with _atomic_drive_folder(root, params, number) as tmp:
+        drive = simulate_drive(params, number, on_scan=lambda frame, points: _write_scan(tmp, frame, points))
+        _write_metadata(drive, tmp, params.sensor.period_s)
+    return Path(root) / params.date / drive_folder_name(params.date, number)
 
 
 def sweep_temporary(root: str | Path, date: str) -> list[Path]:

@@ -21,11 +21,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--dataset", required=True, help="dataset artifact version")
     parser.add_argument("--params", required=True, help="JSON file of the TrainParams")
     parser.add_argument("--workdir", required=True, help="checkpoint and result folder (used by rank 0)")
+    parser.add_argument("--threads", type=int, default=None, help="torch threads of this process")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     with open(args.params) as f:
         params = TrainParams.model_validate_json(f.read())
-    train_worker(ArtifactStore(args.store), args.dataset, params, args.workdir)
+    train_worker(ArtifactStore(args.store), args.dataset, params, args.workdir, args.threads)
 
 
 if __name__ == "__main__":

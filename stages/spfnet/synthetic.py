@@ -25,7 +25,8 @@ MAX_RANGE_M = 80.0
 class SyntheticParams(StageParams):
     """A synthetic dataset: `sequences` drives of `frames` scans at 10 Hz."""
 
-    range_preset: str = "tiny-32x512"
+    range_spec: RangeMapSpec = get_preset("tiny-32x512")
+    """Range-map geometry of the scans (any spec: tests use small custom ones)."""
     sequences: int = Field(3, ge=1)
     frames: int = Field(30, ge=1)
     seed: int = 0
@@ -109,7 +110,7 @@ class _SequenceParams(StageParams):
 
 def make_synthetic_dataset(store: ArtifactStore, params: SyntheticParams) -> Artifact:
     """Publish `params.sequences` synthetic sequence artifacts and the `dataset` artifact listing them."""
-    spec = get_preset(params.range_preset)
+    spec = params.range_spec
     rng = np.random.default_rng(params.seed)
     versions = []
     for index in range(params.sequences):

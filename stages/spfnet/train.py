@@ -335,21 +335,32 @@ class TrainingRun:
 
 
 def train_worker(
-    store: ArtifactStore, dataset_version: str, params: TrainParams, workdir: str, prefer_cuda: bool = True
+    store: ArtifactStore,
+    dataset_version: str,
+    params: TrainParams,
+    workdir: str,
+    threads: int | None = None,
+    prefer_cuda: bool = True,
 ) -> None:
-    """Body of every training process: train (resuming from `workdir`), then rank 0 writes `workdir/result`."""
+    """Body of every training process: train (resuming from `workdir`), then rank 0 writes `workdir/result`.
+
+    threads: torch intra-op threads of this process (None keeps torch's default).
+    """
+    previous_threads = torch.get_num_threads()
+    torch.set_num_threads(threads or previous_threads)
     ctx = init_process(prefer_cuda)
     try:
         run = TrainingRun(store, dataset_version, params, workdir, ctx)
         run.train()
         run.write_result(os.path.join(workdir, RESULT_DIR))
     finally:
+        torch.set_num_threads(previous_threads)
         if ctx.world > 1:
             torch.distributed.destroy_process_group()
 
 
 def _torchrun_command(store: ArtifactStore, dataset_version: str, params_file: str, workdir: str,
-                      nproc: int, node: NodeLaunch) -> list[str]:
+                      nproc: int, node: NodeLaunch, threads: int | None = None) -> list[str]:
     """The torchrun command line that runs `stages.spfnet.launch` in `nproc` processes on this node."""
     if node.nnodes == 1:
         where = ["--standalone"]
@@ -359,22 +370,22 @@ def _torchrun_command(store: ArtifactStore, dataset_version: str, params_file: s
     return [
         sys.executable, "-m", "torch.distributed.run", *where, f"--nproc_per_node={nproc}",
         "-m", "stages.spfnet.launch", "--store", store.uri, "--dataset", dataset_version,
-        "--params", params_file, "--workdir", workdir,
+        "--params", params_file, "--workdir", workdir, *(["--threads", str(threads)] if threads else []),
     ]
 
 
 def _launch(store: ArtifactStore, dataset_version: str, params: TrainParams, workdir: str,
-            nproc: int, node: NodeLaunch) -> None:
+            nproc: int, node: NodeLaunch, threads: int | None) -> None:
     """Train in this process (one process, one node) or under torchrun; raises if training fails."""
     if nproc == 1 and node.nnodes == 1:
-        train_worker(store, dataset_version, params, workdir)
+        train_worker(store, dataset_version, params, workdir, threads)
         return
     if store.uri.startswith("memory://"):
         raise InputError("distributed training needs a store that every process can see, not memory://")
     params_file = os.path.join(workdir, "params.json")
     with open(params_file, "w") as f:
         f.write(params.model_dump_json())
-    command = _torchrun_command(store, dataset_version, params_file, workdir, nproc, node)
+    command = _torchrun_command(store, dataset_version, params_file, workdir, nproc, node, threads)
     completed = subprocess.run(command, check=False)
     if completed.returncode != 0:
         raise RuntimeError(f"torchrun training failed with exit code {completed.returncode}: {' '.join(command)}")
@@ -408,22 +419,28 @@ def run_train(
     dataset_version: str,
     nproc: int = 1,
     node: NodeLaunch | None = None,
+    threads: int | None = None,
 ) -> Artifact:
     """Train SPFNet on a dataset artifact; returns the model artifact (a cache hit does no work).
 
     nproc: processes on this node (one per GPU when there are GPUs). node: multi-node placement; on
     node_rank > 0 this trains and then waits for node 0 to publish the artifact in the shared store.
+    threads: torch threads per process (None: torch's default; torchrun's default is 1 per process).
     """
     node = node or NodeLaunch()
     if nproc < 1:
         raise InputError(f"--nproc must be >= 1, got {nproc}")
+    if params.optim.batch_size % (nproc * node.nnodes):
+        raise InputError(
+            f"batch size {params.optim.batch_size} is not divisible by the {nproc * node.nnodes} training processes"
+        )
     dataset_version = store.get(dataset_version).version
     if node.node_rank > 0:
-        return _follow(store, params, dataset_version, nproc, node)
+        return _follow(store, params, dataset_version, nproc, node, threads)
 
     def build(writer: ArtifactWriter) -> None:
         workdir = store.scratch_dir(STAGE, writer.version)
-        _launch(store, dataset_version, params, workdir, nproc, node)
+        _launch(store, dataset_version, params, workdir, nproc, node, threads)
         _publish_result(writer, os.path.join(workdir, RESULT_DIR), params)
 
     artifact = store.run_stage(STAGE, CODE_VERSION, params, [dataset_version], build)
@@ -432,11 +449,11 @@ def run_train(
 
 
 def _follow(store: ArtifactStore, params: TrainParams, dataset_version: str, nproc: int, node: NodeLaunch,
-            timeout_s: float = 600.0) -> Artifact:
+            threads: int | None, timeout_s: float = 600.0) -> Artifact:
     """A non-zero node: run its torchrun processes, then wait for node 0's artifact."""
     version = compute_version(STAGE, CODE_VERSION, params, [dataset_version], None)
     if not store.exists(STAGE, version):
-        _launch(store, dataset_version, params, store.scratch_dir(STAGE, version), nproc, node)
+        _launch(store, dataset_version, params, store.scratch_dir(STAGE, version), nproc, node, threads)
     deadline = time.monotonic() + timeout_s
     while not store.exists(STAGE, version):
         if time.monotonic() > deadline:

@@ -32,6 +32,7 @@ from stages.trajectories.forecasters import constant_velocity, fill_past
 from stages.trajectories.lstm import (
     LSTMConfig,
     TrainConfig,
+    TrajectoryLSTM,
     load_model,
     lstm_forecast,
     save_model,
@@ -106,7 +107,7 @@ def run_train_trajectory_forecaster(
     return store.run_stage(TRAIN_STAGE, CODE_VERSION, params, [dataset_version], build)
 
 
-def load_forecaster(store: ArtifactStore, model_version: str):
+def load_forecaster(store: ArtifactStore, model_version: str) -> TrajectoryLSTM:
     """The LSTM forecaster of a model artifact."""
     art = store.get(model_version)
     if MODEL_FILE not in art.files:
@@ -115,7 +116,11 @@ def load_forecaster(store: ArtifactStore, model_version: str):
 
 
 def forecast(
-    xy: np.ndarray, valid: np.ndarray, num_steps: int, params: ForecastParams, model=None
+    xy: np.ndarray,
+    valid: np.ndarray,
+    num_steps: int,
+    params: ForecastParams,
+    model: TrajectoryLSTM | None = None,
 ) -> np.ndarray:
     """Forecast past tracks xy (T, M, 2), valid (T, M) -> (T, K, N, 2) metres with the chosen forecaster."""
     if params.forecaster == "constant-velocity":

@@ -1,0 +1,33 @@
+"""``spf2 train``: SPFNet on a dataset artifact, one process or many (torchrun, DDP), one node or many."""
+
+from __future__ import annotations
+
+import typer
+
+from stages.core.store import ArtifactStore
+from stages.spfnet.presets import get_preset
+from stages.spfnet.train import NodeLaunch, run_train
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("train")
+    def train(
+        dataset: str = typer.Option(..., help="Dataset artifact version (or alias) from `spf2 ingest`."),
+        preset: str = typer.Option(..., help="kitti-1s, kitti-3s, nuscenes-1s, nuscenes-3s, tiny, tiny-point."),
+        nproc: int = typer.Option(1, help="Training processes on this node (one per GPU on GPU machines)."),
+        store: str = typer.Option("data/", help="Artifact store root (any fsspec URI)."),
+        epochs: int = typer.Option(None, help="Override the preset's number of epochs."),
+        batch_size: int = typer.Option(None, help="Override the preset's global batch size."),
+        threads: int = typer.Option(None, help="Torch threads per process (default: torch's choice)."),
+        nnodes: int = typer.Option(1, help="Nodes in a multi-node run (run the same command on each)."),
+        node_rank: int = typer.Option(0, help="This node's rank; node 0 publishes the artifact."),
+        master_addr: str = typer.Option("127.0.0.1", help="Address of node 0 (multi-node)."),
+        master_port: int = typer.Option(29500, help="Rendezvous port on node 0 (multi-node)."),
+    ) -> None:
+        """Train SPFNet; resumes from the last checkpoint after a crash. Last line: the model artifact version."""
+        overrides = {"epochs": epochs, "batch_size": batch_size}
+        params = get_preset(preset, **{key: value for key, value in overrides.items() if value is not None})
+        node = NodeLaunch(nnodes=nnodes, node_rank=node_rank, master_addr=master_addr, master_port=master_port)
+        model = run_train(ArtifactStore(store), params, dataset, nproc=nproc, node=node, threads=threads)
+        typer.echo(f"validation CD {model.meta['val_cd']:.4f} m^2 (Identity {model.meta['identity_val_cd']:.4f} m^2)")
+        typer.echo(model.version)

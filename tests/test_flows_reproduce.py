@@ -1,0 +1,60 @@
+"""The whole Prefect flow on a very small simulated dataset, run twice: the second run is all cache hits."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from flows.reproduce import PRESETS, ReproduceConfig, reproduce
+from stages.core.errors import InputError
+from stages.core.store import ArtifactStore
+
+SMALL = ReproduceConfig(
+    simulate="tiny",
+    drives=3,
+    frames_per_drive=14,
+    range_map="tiny-32x512",
+    train="tiny",
+    epochs=1,
+    test_sequences=1,
+    baselines=("identity", "gt-ego"),
+    horizons=(0.5,),
+)
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory, prefect_harness):
+    root = tmp_path_factory.mktemp("flow")
+    store = str(root / "store")
+    summary = reproduce(preset="small", config=SMALL, store=store, out_dir=str(root / "reports"))
+    return root, store, summary
+
+
+def test_flow_publishes_every_stage_and_the_reports(run):
+    root, store_uri, summary = run
+    store = ArtifactStore(store_uri)
+    stages = {a.stage for a in store.ls()}
+    assert {"ingest", "dataset", "train", "forecast", "evaluate-scans", "track", "trajectories"} <= stages
+    assert len(summary["forecasts"]) == 3
+    report_dir = root / "reports" / "small"
+    assert json.loads((report_dir / "summary.json").read_text())["model"] == summary["model"]
+    metrics = json.loads((report_dir / "trajectories" / "trajectory_metrics.json").read_text())
+    assert set(metrics["methods"]) == set(summary["trajectories"])
+    assert metrics["methods"]["oracle-tracks+CV"]["max_recall"] > 0.5
+    lineage = {a.stage for _, a in store.lineage(summary["scan_report"])}
+    assert {"forecast", "train", "dataset", "ingest"} <= lineage
+
+
+def test_second_run_is_all_cache_hits(run):
+    root, store_uri, summary = run
+    before = {(a.version, a.manifest.created) for a in ArtifactStore(store_uri).ls()}
+    again = reproduce(preset="small", config=SMALL, store=store_uri, out_dir=str(root / "reports"))
+    assert again == summary
+    assert {(a.version, a.manifest.created) for a in ArtifactStore(store_uri).ls()} == before
+
+
+def test_unknown_preset_is_a_clear_error(prefect_harness, tmp_path):
+    assert "tiny" in PRESETS
+    with pytest.raises(InputError, match="unknown reproduce preset 'nope'"):
+        reproduce.fn(preset="nope", store=str(tmp_path))

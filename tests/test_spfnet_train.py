@@ -1,0 +1,185 @@
+"""The train stage end to end on synthetic scans: artifact, cache hit, DDP equivalence, crash + resume."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from stages.core.errors import InputError
+from stages.core.store import ArtifactStore
+from stages.geometry.rangemap import RangeMapSpec
+from stages.spfnet.checkpoint import CHECKPOINT_NAME, load_checkpoint, load_trained_model
+from stages.spfnet.config import ModelConfig, TrainParams, WindowConfig
+from stages.spfnet.presets import get_preset
+from stages.spfnet.synthetic import SyntheticParams, make_synthetic_dataset
+from stages.spfnet.train import RESULT_DIR, NodeLaunch, _torchrun_command, run_train, train_worker
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+MICRO_SPEC = RangeMapSpec(name="micro-16x128", height=16, width=128, elev_min_deg=-25.0, elev_max_deg=3.0)
+MICRO_MODEL = ModelConfig(
+    height=16,
+    width=128,
+    channels=(4, 8, 8, 16, 16, 32, 32, 32),
+    strides=((2, 2), (1, 2), (1, 2), (2, 2), (2, 2), (2, 2), (1, 2), (1, 1)),
+    feature_dim=64,
+)
+
+
+def small_params(epochs: int, batch_size: int = 4, every: int = 50, mask_threshold: float = 0.5) -> TrainParams:
+    """A micro network on 16 x 128 range maps and 2 + 2 frame windows, half the sequences for validation."""
+    params = get_preset(
+        "tiny", epochs=epochs, batch_size=batch_size, checkpoint_every_steps=every, mask_threshold=mask_threshold
+    )
+    window = WindowConfig(past=2, future=2, val_fraction=0.5)
+    return params.model_copy(update={"preset": "micro", "model": MICRO_MODEL, "window": window})
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory: pytest.TempPathFactory) -> ArtifactStore:
+    return ArtifactStore(str(tmp_path_factory.mktemp("store")))
+
+
+@pytest.fixture(scope="module")
+def one_step_dataset(store: ArtifactStore) -> str:
+    """2 sequences of 7 frames: 4 windows of 2 + 2 each, so one epoch of batch 4 is one step."""
+    return make_synthetic_dataset(store, SyntheticParams(range_spec=MICRO_SPEC, sequences=2, frames=7, seed=1)).version
+
+
+@pytest.fixture(scope="module")
+def dataset(store: ArtifactStore) -> str:
+    """2 sequences of 19 frames: 16 training windows (4 steps of batch 4)."""
+    return make_synthetic_dataset(store, SyntheticParams(range_spec=MICRO_SPEC, sequences=2, frames=19, seed=2)).version
+
+
+def _weights(folder: str) -> dict[str, torch.Tensor]:
+    return torch.load(os.path.join(folder, RESULT_DIR, "model.pt"), weights_only=False)["state_dict"]
+
+
+def test_train_publishes_model_artifact_and_second_run_is_cache_hit(store: ArtifactStore, dataset: str) -> None:
+    params = small_params(epochs=2)
+    model = run_train(store, params, dataset, threads=1)
+    assert set(model.files) >= {"model.pt", "config.json", "curve.csv", "curve.png", "metrics.json"}
+    metrics = model.read_json("metrics.json")
+    assert len(metrics["val_cd_per_step"]) == 2 and metrics["identity_val_cd"] > 0
+    assert model.meta["val_cd"] == metrics["val_cd"] and model.inputs == [dataset]
+    curve = model.read_bytes("curve.csv").decode().splitlines()
+    assert curve[0].startswith("epoch,global_step,lr,train_loss") and len(curve) == 3
+    assert model.read_bytes("curve.png").startswith(b"\x89PNG")
+    assert not os.path.exists(store.scratch_dir("train", model.version) + "/" + CHECKPOINT_NAME)
+    trained = load_trained_model(model)
+    assert trained.params == params and trained.spec.height == 16
+    with torch.no_grad():
+        range_map, _ = trained.model(torch.rand(1, 2, 16, 128) * 30, 2)
+    assert range_map.shape == (1, 2, 16, 128)
+    started = time.monotonic()
+    assert run_train(store, params, dataset, threads=1).version == model.version
+    assert time.monotonic() - started < 1.0
+
+
+def test_two_gloo_processes_match_one_process_on_the_same_global_batch(
+    store: ArtifactStore, one_step_dataset: str, tmp_path: str
+) -> None:
+    # a low mask threshold keeps every pixel in the predicted clouds: at initialisation many mask logits
+    # sit near 0, where rounding-level differences would flip pixels in or out of the Chamfer term
+    params = small_params(epochs=1, mask_threshold=0.01)
+    single, double = str(tmp_path / "one"), str(tmp_path / "two")
+    os.makedirs(single), os.makedirs(double)
+    train_worker(store, one_step_dataset, params, single, threads=1)
+    params_file = os.path.join(double, "params.json")
+    with open(params_file, "w") as f:
+        f.write(params.model_dump_json())
+    command = _torchrun_command(store, one_step_dataset, params_file, double, 2, NodeLaunch(), threads=1)
+    subprocess.run(command, check=True, cwd=REPO, capture_output=True)
+    one, two = load_checkpoint(single), load_checkpoint(double)
+    assert one["position"] == two["position"] == (1, 0, 1)
+    assert two["world"] == 2
+    params_one, params_two = one["model"], two["model"]
+    for index, state in one["optimizer"]["state"].items():
+        grad_one = state["exp_avg"] / 0.1  # Adam's first moment after one step is (1 - beta1) * gradient
+        grad_two = two["optimizer"]["state"][index]["exp_avg"] / 0.1
+        scale = grad_one.abs().max().item()
+        assert torch.allclose(grad_one, grad_two, rtol=1e-3, atol=1e-4 * scale), f"gradient {index}"
+    for name, value in params_one.items():
+        # Adam's first step moves each weight by about lr * sign(gradient); weights whose gradient is at
+        # rounding level may flip, so compare within one lr step and exactly for most entries.
+        diff = (value.double() - params_two[name].double()).abs()
+        assert diff.max().item() <= 2.01 * params.optim.lr, name
+        assert (diff > 1e-6).float().mean().item() < 0.02, name
+
+
+def test_killed_mid_epoch_resumes_to_the_same_final_weights(
+    store: ArtifactStore, dataset: str, tmp_path: str
+) -> None:
+    params = small_params(epochs=2, every=1)
+    straight, crashed = str(tmp_path / "straight"), str(tmp_path / "crashed")
+    os.makedirs(straight), os.makedirs(crashed)
+    params_file = os.path.join(crashed, "params.json")
+    with open(params_file, "w") as f:
+        f.write(params.model_dump_json())
+    command = [sys.executable, "-m", "stages.spfnet.launch", "--store", store.uri, "--dataset", dataset,
+               "--params", params_file, "--workdir", crashed, "--threads", "1"]
+    process = subprocess.Popen(command, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        position = _wait_for_mid_epoch_checkpoint(crashed, process)
+    finally:
+        process.send_signal(signal.SIGKILL)
+        process.wait()
+    assert position[1] > 0  # killed inside an epoch, after at least one step of it
+    assert not os.path.exists(os.path.join(crashed, RESULT_DIR))
+    train_worker(store, dataset, params, crashed, threads=1)  # resumes
+    train_worker(store, dataset, params, straight, threads=1)
+    resumed, reference = _weights(crashed), _weights(straight)
+    for name, value in reference.items():
+        assert torch.equal(value, resumed[name]), name
+
+
+def _wait_for_mid_epoch_checkpoint(folder: str, process: subprocess.Popen, timeout: float = 90.0) -> tuple:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        assert process.poll() is None, "training finished before it could be killed"
+        state = load_checkpoint(folder) if os.path.exists(os.path.join(folder, CHECKPOINT_NAME)) else None
+        if state is not None and state["position"][1] > 0:
+            return state["position"]
+        time.sleep(0.05)
+    raise AssertionError("no mid-epoch checkpoint appeared")
+
+
+def test_training_errors_name_the_problem(store: ArtifactStore, dataset: str, one_step_dataset: str) -> None:
+    with pytest.raises(InputError, match="fewer than one batch"):
+        run_train(store, small_params(epochs=1, batch_size=8), one_step_dataset, threads=1)
+    with pytest.raises(InputError, match="range maps are 16 x 128 but the model expects 120 x 1024"):
+        run_train(store, get_preset("kitti-1s"), dataset)
+    with pytest.raises(InputError, match="not divisible"):
+        run_train(store, small_params(epochs=1, batch_size=3), dataset, nproc=2)
+    with pytest.raises(InputError, match="unknown training preset 'nope'"):
+        get_preset("nope")
+
+
+def test_cli_prints_model_version_last(store: ArtifactStore) -> None:
+    import typer
+
+    from flows.commands import train as train_command
+
+    app = typer.Typer()
+    train_command.register(app)
+
+    @app.callback()
+    def _root() -> None: ...
+
+    # tiny windows are 5 + 5 frames: 2 sequences of 11 frames give 2 windows each
+    dataset = make_synthetic_dataset(store, SyntheticParams(sequences=2, frames=11, seed=3)).version
+    arguments = ["train", "--dataset", dataset, "--preset", "tiny", "--store", store.uri, "--epochs", "1",
+                 "--threads", "1"]
+    result = CliRunner().invoke(app, [*arguments, "--batch-size", "2"])
+    assert result.exit_code == 0, result.output
+    model = store.get(result.output.strip().splitlines()[-1])
+    assert model.stage == "train" and model.meta["preset"] == "tiny" and model.params["optim"]["batch_size"] == 2
+    failed = CliRunner().invoke(app, arguments)  # batch 8 > 2 training windows
+    assert isinstance(failed.exception, InputError) and "fewer than one batch" in str(failed.exception)
