@@ -25,6 +25,7 @@ import torch
 
 from stages.baselines.stage import BaselineParams, run_baseline
 from stages.core.store import Artifact, ArtifactStore
+from stages.geometry.rangemap import get_preset as get_range_preset
 from stages.spfnet.checkpoint import model_payload
 from stages.spfnet.config import TrainParams
 from stages.spfnet.forecast import ForecastParams, run_forecast
@@ -72,7 +73,9 @@ def baseline_rate(store: ArtifactStore, method: str, dataset: str, past: int, fu
 
 def preset_results(store: ArtifactStore, preset: str, range_preset: str, frames: int, baselines: bool) -> dict:
     params = train_preset(preset)
-    dataset = make_synthetic_dataset(store, SyntheticParams(range_preset=range_preset, sequences=2, frames=frames))
+    dataset = make_synthetic_dataset(
+        store, SyntheticParams(range_spec=get_range_preset(range_preset), sequences=2, frames=frames)
+    )
     spec_json = json.dumps(dataset.meta["range_spec"])
     model = model_artifact(store, params, spec_json).version
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])

@@ -53,6 +53,10 @@ class ReproduceConfig(StageParams):
     """Frames per simulated drive (None: the simulate preset's)."""
     epochs: int | None = None
     """SPFNet training epochs (None: the training preset's)."""
+    emd_points: int = 2048
+    """Subsample size of each cloud for the exact EMD (the report states it)."""
+    eval_origin_stride: int = 1
+    """Score windows whose origin frame is a multiple of this (1: every window)."""
 
     def simulate_params(self) -> SimulateParams:
         overrides = {"drives": self.drives, "frames_per_drive": self.frames_per_drive}
@@ -64,7 +68,13 @@ class ReproduceConfig(StageParams):
 
 PRESETS: dict[str, ReproduceConfig] = {
     "tiny": ReproduceConfig(
-        simulate="tiny", range_map="tiny-32x512", train="tiny", test_sequences=1, horizons=(0.5,)
+        simulate="tiny",
+        range_map="tiny-32x512",
+        train="tiny",
+        test_sequences=1,
+        horizons=(0.5,),
+        emd_points=1024,
+        eval_origin_stride=2,
     ),
     "kitti-1s": ReproduceConfig(
         simulate="kitti-like", range_map="paper-120x1024", train="kitti-1s", test_sequences=4, horizons=(1.0,)
@@ -118,9 +128,15 @@ def baseline_task(store_uri: str, method: str, past: int, future: int, dataset: 
 
 @task(cache_policy=NO_CACHE)
 def evaluate_scans_task(
-    store_uri: str, forecasts: list[str], horizons: tuple[float, ...], out_dir: str, dask_address: str | None
+    store_uri: str, forecasts: list[str], config: ReproduceConfig, out_dir: str, dask_address: str | None
 ) -> str:
-    params = ScanEvalParams(horizons=horizons, out_dir=out_dir, dask_address=dask_address)
+    params = ScanEvalParams(
+        horizons=config.horizons,
+        emd_points=config.emd_points,
+        origin_stride=config.eval_origin_stride,
+        out_dir=out_dir,
+        dask_address=dask_address,
+    )
     return run_evaluate_scans(ArtifactStore(store_uri), params, forecasts).version
 
 
@@ -186,7 +202,7 @@ def run_pipeline(
         baseline_task(store, method, window.past, window.future, test_set, address)
         for method in config.baselines
     ]
-    scans = evaluate_scans_task(store, forecasts, config.horizons, os.path.join(report_dir, "scans"), address)
+    scans = evaluate_scans_task(store, forecasts, config, os.path.join(report_dir, "scans"), address)
     lstm, stochastic = (
         train_forecaster_task(
             store,

@@ -20,6 +20,7 @@ SMALL = ReproduceConfig(
     test_sequences=1,
     baselines=("identity", "gt-ego"),
     horizons=(0.5,),
+    emd_points=256,
 )
 
 

@@ -9,6 +9,7 @@ ground truth of the Chamfer loss). Windows never cross a sequence boundary or a 
 from __future__ import annotations
 
 import hashlib
+import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -101,8 +102,6 @@ def load_dataset(store: ArtifactStore, dataset_version: str) -> tuple[str, list[
 
 def check_spec_matches(spec_json: str, cfg: ModelConfig) -> None:
     """InputError when the dataset's range maps are not the model's H x W."""
-    import json
-
     spec = json.loads(spec_json)
     if (int(spec["height"]), int(spec["width"])) != (cfg.height, cfg.width):
         raise InputError(

@@ -100,7 +100,7 @@ class SyncedBatchNorm2d(nn.BatchNorm2d):
         if not (self.training and is_distributed()):
             return super().forward(x)
         channels = x.shape[1]
-        xf = x.float()
+        xf = x.float() if x.dtype in (torch.float16, torch.bfloat16) else x  # statistics in >= float32
         local = torch.cat(
             [xf.sum((0, 2, 3)), xf.square().sum((0, 2, 3)), xf.new_full((1,), xf.numel() / channels)]
         )
