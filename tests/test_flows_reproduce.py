@@ -13,7 +13,7 @@ from stages.core.store import ArtifactStore
 SMALL = ReproduceConfig(
     simulate="tiny",
     drives=3,
-    frames_per_drive=14,
+    frames_per_drive=20,
     range_map="tiny-32x512",
     train="tiny",
     epochs=1,

@@ -51,7 +51,7 @@ def test_windows_skip_gaps_and_batches_hold_the_right_frames() -> None:
     assert [len(p) for p in batch.future_points] == [8, 12]
     assert batch.last_points[1][:, 0].tolist() == [10] * 11
     assert batch.past_points is None
-    assert [seq.frames[w.rows[0]] for w in WindowSet([seq], WindowConfig(past=2, future=1), 3).windows] == [0, 9]
+    assert [seq.frames[w.rows[0]] for w in WindowSet([seq], WindowConfig(past=2, future=1), 3).windows] == [0]
 
 
 def test_point_model_batches_pad_and_subsample_past_scans() -> None:

@@ -17,7 +17,8 @@ from stages.spfnet.checkpoint import CHECKPOINT_NAME, load_checkpoint, load_trai
 from stages.spfnet.config import ModelConfig, TrainParams, WindowConfig
 from stages.spfnet.presets import get_preset
 from stages.spfnet.synthetic import SyntheticParams, make_synthetic_dataset
-from stages.spfnet.train import RESULT_DIR, NodeLaunch, _torchrun_command, run_train, train_worker
+from stages.spfnet.train import NodeLaunch, _torchrun_command, run_train
+from stages.spfnet.trainer import RESULT_DIR, train_worker
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

@@ -25,7 +25,7 @@ def dask_client(address: str | None = None, n_workers: int | None = None, proces
         return
     workers = n_workers or max(1, os.cpu_count() or 1)
     with LocalCluster(
-        n_workers=workers, threads_per_worker=1, processes=processes, dashboard_address=None
+        n_workers=workers, threads_per_worker=1, processes=processes, dashboard_address=":0"
     ) as cluster, Client(cluster) as client:
         log.info("started a local Dask cluster with %d workers", workers)
         yield client

@@ -11,7 +11,7 @@ import logging
 
 from stages.core.store import ArtifactStore
 from stages.spfnet.config import TrainParams
-from stages.spfnet.train import train_worker
+from stages.spfnet.trainer import train_worker
 
 
 def main(argv: list[str] | None = None) -> None:
