@@ -25,3 +25,46 @@ def register(app: typer.Typer) -> None:
         )
         typer.echo(json.dumps(summary, indent=2))
         typer.echo(summary["report_dir"])
+
+    @app.command("scaling")
+    def scaling(
+        preset: str = typer.Option("tiny", help="Setting of flows.reproduce.PRESETS."),
+        drives: str = typer.Option("2,3", help="Comma-separated training-set sizes (drives)."),
+        store: str = typer.Option("data/", help="Artifact store root (any fsspec URI)."),
+        raw_dir: str = typer.Option(None, help="Raw drives folder; default <store>/_raw/<simulate preset>."),
+        out: str = typer.Option("reports", help="Folder for the human-readable reports."),
+        nproc: int = typer.Option(1, help="Training processes (torchrun)."),
+        dask_address: str = typer.Option(None, help="Dask scheduler address; default: a LocalCluster."),
+    ) -> None:
+        """Data-scaling study: CD/EMD on fixed test drives vs. training drives; prints the report folder last."""
+        from flows.scaling import scaling as scaling_flow
+
+        sizes = tuple(int(n) for n in drives.split(","))
+        summary = scaling_flow(preset=preset, drives=sizes, store=store, raw_dir=raw_dir, out_dir=out,
+                               nproc=nproc, dask_address=dask_address)
+        typer.echo(json.dumps(summary, indent=2))
+        typer.echo(summary["report_dir"])
+
+    @app.command("retrain")
+    def retrain(
+        preset: str = typer.Option("tiny", help="Setting of flows.reproduce.PRESETS."),
+        store: str = typer.Option("data/", help="Artifact store root (any fsspec URI)."),
+        raw_dir: str = typer.Option(None, help="Raw drives folder; default <store>/_raw/<simulate preset>."),
+        add_drives: int = typer.Option(0, help="Simulate this many new drives first (simulated data only)."),
+        alias: str = typer.Option("production", help="Alias moved to the new model when it is better."),
+        out: str = typer.Option("reports", help="Folder for the human-readable reports."),
+        cron: str = typer.Option(None, help="Serve the flow on this cron schedule instead of running once."),
+        nproc: int = typer.Option(1, help="Training processes (torchrun)."),
+        dask_address: str = typer.Option(None, help="Dask scheduler address; default: a LocalCluster."),
+    ) -> None:
+        """Ingest new drives, retrain SPFNet, promote it if it beats the current model; prints the decision."""
+        from flows.retrain import retrain as retrain_flow
+
+        parameters = {"preset": preset, "store": store, "raw_dir": raw_dir, "add_drives": add_drives,
+                      "alias": alias, "out_dir": out, "nproc": nproc, "dask_address": dask_address}
+        if cron:
+            retrain_flow.serve(name=f"spf2-retrain-{preset}", cron=cron, parameters=parameters)
+            return
+        decision = retrain_flow(**parameters)
+        typer.echo(json.dumps(decision, indent=2))
+        typer.echo(decision["production"])

@@ -1,0 +1,97 @@
+"""Retraining as unlabeled data grows: ingest what is new, retrain SPFNet, and promote the model
+(alias ``production``) only when it beats the current one on the same held-out drives.
+
+Run it once (``spf2 retrain``) or on a schedule (``spf2 retrain --cron "0 3 * * *"`` serves the flow
+with Prefect). Ingest and training are cached by content: with no new drives a run does no work.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+
+from prefect import flow, task
+from prefect.cache_policies import NO_CACHE
+
+from flows.reproduce import (
+    PRESETS,
+    ReproduceConfig,
+    default_raw_dir,
+    evaluate_scans_task,
+    forecast_task,
+    ingest_task,
+    simulate_task,
+    split_task,
+    train_task,
+)
+from stages.core.compute import dask_client
+from stages.core.config import pick_preset
+from stages.core.errors import ArtifactError
+from stages.core.store import ArtifactStore
+from stages.evaluate.scaling import single_method_cd
+from stages.simulate import existing_drive_numbers
+
+
+@task(cache_policy=NO_CACHE)
+def current_model_task(store_uri: str, alias: str) -> str | None:
+    """The model version ``alias`` points at, or None before the first promotion."""
+    try:
+        return ArtifactStore(store_uri).get(alias).version
+    except ArtifactError:
+        return None
+
+
+@task(cache_policy=NO_CACHE)
+def promote_task(store_uri: str, alias: str, candidate: str, candidate_eval: str, current: str | None,
+                 current_eval: str | None) -> dict[str, object]:
+    """Move ``alias`` to ``candidate`` when there is no current model or the candidate's CD is lower."""
+    store = ArtifactStore(store_uri)
+    candidate_cd = single_method_cd(store.get(candidate_eval))
+    current_cd = single_method_cd(store.get(current_eval)) if current_eval else None
+    promote = current is None or (candidate != current and candidate_cd < current_cd)
+    if promote:
+        store.set_alias(alias, candidate)
+    return {"alias": alias, "candidate": candidate, "candidate_cd": candidate_cd, "current": current,
+            "current_cd": current_cd, "promoted": promote, "production": store.get(alias).version}
+
+
+@flow(name="spf2-retrain", log_prints=True)
+def retrain(
+    preset: str = "tiny",
+    config: ReproduceConfig | None = None,
+    store: str = "data/",
+    raw_dir: str | None = None,
+    add_drives: int = 0,
+    alias: str = "production",
+    out_dir: str = "reports",
+    nproc: int = 1,
+    dask_address: str | None = None,
+) -> dict[str, object]:
+    """Ingest new drives (``add_drives`` > 0 simulates that many more first), retrain, maybe promote."""
+    config = config or pick_preset(PRESETS, preset, "reproduce")
+    raw = raw_dir or default_raw_dir(store, config.simulate)
+    sim = config.simulate_params()
+    have = existing_drive_numbers(raw, sim.date) if os.path.isdir(raw) else []
+    sim = sim.model_copy(update={"drives": max([sim.drives, *have]) + add_drives})
+    report_dir = os.path.join(out_dir, f"{preset}-retrain")
+    with dask_client(dask_address) as client:
+        address = dask_address or client.scheduler.address
+        if add_drives or not have:
+            simulate_task(sim, raw, address)
+        dataset = ingest_task(store, raw, config.range_map, address)
+        train_set, test_set = split_task(store, dataset, config.test_sequences)
+        candidate = train_task(store, config.train_params(), train_set, nproc)
+        current = current_model_task(store, alias)
+        evals = {
+            model: evaluate_scans_task(
+                store, [forecast_task(store, model, test_set, address)], config,
+                os.path.join(report_dir, model), address,
+            )
+            for model in dict.fromkeys(m for m in (candidate, current) if m)
+        }
+    decision = promote_task(store, alias, candidate, evals[candidate], current, evals.get(current))
+    decision = {"dataset": dataset, "test_dataset": test_set, **decision}
+    os.makedirs(report_dir, exist_ok=True)
+    with open(os.path.join(report_dir, "decision.json"), "w") as f:
+        json.dump(decision, f, indent=2)
+    return decision

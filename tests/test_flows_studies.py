@@ -1,0 +1,52 @@
+"""Retraining as drives arrive (promotion by held-out CD) and the data-scaling study, on tiny data."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from flows.retrain import retrain
+from flows.scaling import scaling
+from stages.core.store import ArtifactStore
+from test_flows_reproduce import SMALL
+
+
+@pytest.fixture(scope="module")
+def studies(tmp_path_factory, prefect_harness):
+    root = tmp_path_factory.mktemp("studies")
+    store, out = str(root / "store"), str(root / "reports")
+    first = retrain(preset="small", config=SMALL, store=store, out_dir=out)
+    second = retrain(preset="small", config=SMALL, store=store, out_dir=out, add_drives=1)
+    study = scaling(preset="small", config=SMALL, drives=(2, 3), store=store, out_dir=out)
+    return store, first, second, study
+
+
+def test_first_retrain_promotes_and_a_new_drive_retrains(studies):
+    store_uri, first, second, _ = studies
+    store = ArtifactStore(store_uri)
+    assert first["promoted"] and first["current"] is None
+    assert store.get("production").version in {first["candidate"], second["candidate"]}
+    assert second["current"] == first["candidate"]
+    assert second["candidate"] != first["candidate"]
+    assert second["test_dataset"] == first["test_dataset"]
+    better = second["candidate_cd"] < second["current_cd"]
+    assert second["promoted"] == better
+    assert second["production"] == (second["candidate"] if better else first["candidate"])
+    assert len(store.ls("ingest")) == SMALL.drives + 1
+
+
+def test_scaling_scores_each_size_on_the_same_test_drives(studies):
+    store_uri, _, second, study = studies
+    assert study["test_dataset"] == second["test_dataset"]
+    report = ArtifactStore(store_uri).get(study["report"])
+    records = report.read_json("scaling.json")
+    by_method = {}
+    for record in records:
+        by_method.setdefault(record["method"], {})[record["drives"]] = record
+    assert set(by_method) == {"identity", "SPFNet-RM"}
+    identity = by_method["identity"]
+    assert identity[2]["cd"] == pytest.approx(identity[3]["cd"], rel=1e-12)
+    assert all(r["cd"] > 0 and r["frames"] > 0 for r in records)
+    assert json.loads(report.read_bytes("scaling.json")) == records
+    assert report.read_bytes("scaling.png")[:4] == b"\x89PNG"
