@@ -16,6 +16,7 @@ from flows.commands import (
     reproduce,
     simulate,
     track,
+    train,
 )
 
 app = typer.Typer(
@@ -25,7 +26,7 @@ app = typer.Typer(
 )
 evaluate_app = typer.Typer(help="Score forecasts: scans (CD, EMD) and trajectories (AADE, AFDE).", no_args_is_help=True)
 
-for module in (artifacts, simulate, ingest, forecast, baseline, track, reproduce):
+for module in (artifacts, simulate, ingest, train, forecast, baseline, track, reproduce):
     module.register(app)
 for module in (evaluate_scans, evaluate_trajectories):
     module.register(evaluate_app)

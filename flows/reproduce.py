@@ -74,7 +74,7 @@ PRESETS: dict[str, ReproduceConfig] = {
         test_sequences=1,
         horizons=(0.5,),
         emd_points=1024,
-        eval_origin_stride=2,
+        eval_origin_stride=5,
     ),
     "kitti-1s": ReproduceConfig(
         simulate="kitti-like", range_map="paper-120x1024", train="kitti-1s", test_sequences=4, horizons=(1.0,)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import pyarrow as pa
 
-from stages.core.errors import InputError
+from schemas.errors import InputError
 
 NAME_KEY = b"spf2.schema"
 VERSION_KEY = b"spf2.schema_version"

@@ -15,7 +15,7 @@ import numpy as np
 import pyarrow as pa
 
 from schemas.base import make_schema
-from stages.core.errors import InputError
+from schemas.errors import InputError
 
 FORECASTS = "forecasts"
 FORECASTS_VERSION = 1

@@ -12,7 +12,7 @@ import numpy as np
 import pyarrow as pa
 
 from schemas.base import make_schema
-from stages.core.errors import InputError
+from schemas.errors import InputError
 
 FRAMES_VERSION = 1
 POINTS_VERSION = 1

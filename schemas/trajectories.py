@@ -21,7 +21,7 @@ import numpy as np
 import pyarrow as pa
 
 from schemas.base import make_schema
-from stages.core.errors import InputError
+from schemas.errors import InputError
 
 GROUND_TRUTH = "trajectories"
 PREDICTIONS = "predicted_trajectories"

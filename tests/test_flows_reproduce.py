@@ -6,22 +6,10 @@ import json
 
 import pytest
 
-from flows.reproduce import PRESETS, ReproduceConfig, reproduce
+from flow_config import SMALL
+from flows.reproduce import PRESETS, reproduce
 from stages.core.errors import InputError
 from stages.core.store import ArtifactStore
-
-SMALL = ReproduceConfig(
-    simulate="tiny",
-    drives=3,
-    frames_per_drive=20,
-    range_map="tiny-32x512",
-    train="tiny",
-    epochs=1,
-    test_sequences=1,
-    baselines=("identity", "gt-ego"),
-    horizons=(0.5,),
-    emd_points=256,
-)
 
 
 @pytest.fixture(scope="module")

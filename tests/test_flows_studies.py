@@ -5,11 +5,11 @@ from __future__ import annotations
 import json
 
 import pytest
+from flow_config import SMALL
 
 from flows.retrain import retrain
 from flows.scaling import scaling
 from stages.core.store import ArtifactStore
-from test_flows_reproduce import SMALL
 
 
 @pytest.fixture(scope="module")

@@ -85,6 +85,10 @@ def test_a_new_drive_ingests_only_that_drive(raw_two, tmp_path):
     assert grown.meta["sequences"][:2] == first.meta["sequences"]
     now = {a.version: a.manifest.created for a in store.ls("ingest")}
     assert len(now) == 3 and all(now[v] == created for v, created in old.items())
+    held_out = first.meta["sequence_names"][:1]
+    assert run_subset(store, first.version, held_out, "test").version == run_subset(
+        store, grown.version, held_out, "test"
+    ).version
 
 
 def test_changed_raw_byte_gives_a_new_sequence_version(raw_two, tmp_path):

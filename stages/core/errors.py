@@ -1,12 +1,13 @@
 """Errors shared by every stage.
 
-`InputError` is for bad user input (a file, a line, a field, an unknown preset); its message names the
-culprit. `ArtifactError` is for problems of the artifact store (missing, corrupt or immutable artifacts).
+`InputError` (defined with the schemas, the lowest layer) is for bad user input: a file, a line, a
+field, an unknown preset; its message names the culprit. `ArtifactError` is for problems of the
+artifact store (missing, corrupt or immutable artifacts).
 """
 
+from schemas.errors import InputError
 
-class InputError(ValueError):
-    """Bad input data or configuration; the message names the file, line or field."""
+__all__ = ["ArtifactError", "InputError"]
 
 
 class ArtifactError(RuntimeError):

@@ -202,7 +202,11 @@ class SubsetParams(StageParams):
 
 
 def run_subset(store: ArtifactStore, dataset_version: str, sequences: list[str], label: str) -> Artifact:
-    """Publish a dataset artifact holding only ``sequences`` (names) of ``dataset_version``."""
+    """Publish a dataset artifact holding only ``sequences`` (names) of ``dataset_version``.
+
+    Its version depends on the sequence artifacts only, so the same drives cut from a grown dataset
+    give the same subset artifact.
+    """
     parent = store.get(dataset_version)
     by_name = dict(zip(parent.meta["sequence_names"], parent.meta["sequences"], strict=True))
     missing = [name for name in sequences if name not in by_name]
@@ -217,11 +221,12 @@ def run_subset(store: ArtifactStore, dataset_version: str, sequences: list[str],
         writer.set_meta("sequence_names", list(sequences))
         writer.set_meta("range_spec", parent.meta["range_spec"])
         writer.set_meta("quarantined", [])
-        writer.set_meta("parent", parent.version)
-        writer.write_json("dataset.json", {"sequences": dict(zip(sequences, versions)), "parent": parent.version})
+        writer.write_json("dataset.json", {"sequences": dict(zip(sequences, versions, strict=True))})
 
+    # the subset depends on its sequences only, not on the dataset it was cut from: the test set of a
+    # growing dataset keeps its version, so results on it stay comparable and cached
     params = SubsetParams(label=label, sequences=list(sequences))
-    return store.run_stage("dataset", CODE_VERSION, params, [parent.version, *versions], build)
+    return store.run_stage("dataset", CODE_VERSION, params, versions, build)
 
 
 def split_names(names: list[str], test_sequences: int) -> tuple[list[str], list[str]]:
