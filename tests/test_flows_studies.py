@@ -44,8 +44,8 @@ def test_scaling_scores_each_size_on_the_same_test_drives(studies):
     by_method = {}
     for record in records:
         by_method.setdefault(record["method"], {})[record["drives"]] = record
-    assert set(by_method) == {"identity", "SPFNet-RM"}
-    identity = by_method["identity"]
+    assert set(by_method) == {"Identity", "SPFNet-RM"}
+    identity = by_method["Identity"]
     assert identity[2]["cd"] == pytest.approx(identity[3]["cd"], rel=1e-12)
     assert all(r["cd"] > 0 and r["frames"] > 0 for r in records)
     assert json.loads(report.read_bytes("scaling.json")) == records

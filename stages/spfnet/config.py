@@ -35,6 +35,10 @@ class ModelConfig(StageParams):
     """Stacked LSTM layers of the temporal model."""
     range_scale_m: float = Field(80.0, gt=0)
     """Range maps are divided by this before the encoder and the decoder output is multiplied by it."""
+    output: Literal["absolute", "residual"] = "absolute"
+    """Range model: `absolute` decodes each future range map and mask outright (the paper);
+    `residual` decodes a correction to the last observed range map and mask, with the output layers
+    initialised to zero so that training starts from the Identity forecast (our addition)."""
     point_local: tuple[int, ...] = (8, 16, 32, 64, 128)
     """Point encoder: shared per-point MLP widths after the 3-d input (3-8-16-32-64-128)."""
     point_global: tuple[int, ...] = (256, 512, 1024)

@@ -135,8 +135,16 @@ class Temporal(nn.Module):
         return torch.cat(steps, dim=1)
 
 
+RESIDUAL_MASK_LOGIT = 3.0
+"""Residual output: mask logit of the last observed scan's valid (+) and empty (-) pixels (p = 0.95 / 0.05)."""
+
+
 class RangeSPFNet(nn.Module):
-    """Range-map SPFNet: past range maps (B, M, H, W) m -> future range (B, N, H, W) m and mask logits."""
+    """Range-map SPFNet: past range maps (B, M, H, W) m -> future range (B, N, H, W) m and mask logits.
+
+    With ``cfg.output == "residual"`` the decoders predict corrections to the last past range map and
+    its mask; their output layers start at zero, so an untrained model is the Identity forecast.
+    """
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
@@ -145,6 +153,9 @@ class RangeSPFNet(nn.Module):
         self.temporal = Temporal(cfg)
         self.range_decoder = RangeDecoder(cfg)
         self.mask_decoder = RangeDecoder(cfg)
+        if cfg.output == "residual":
+            for decoder in (self.range_decoder, self.mask_decoder):
+                nn.init.zeros_(decoder.layers[-1].weight)
 
     def forward(self, past_range: torch.Tensor, future: int) -> tuple[torch.Tensor, torch.Tensor]:
         """past_range (B, M, H, W) metres -> (range (B, N, H, W) metres, mask logits (B, N, H, W))."""
@@ -154,6 +165,10 @@ class RangeSPFNet(nn.Module):
         futures = self.temporal(features.reshape(batch, past, -1), future).reshape(batch * future, -1)
         range_map = self.range_decoder(futures).reshape(batch, future, height, width) * scale
         mask_logits = self.mask_decoder(futures).reshape(batch, future, height, width)
+        if self.cfg.output == "residual":
+            last = past_range[:, -1:]
+            range_map = range_map + last
+            mask_logits = mask_logits + torch.where(last > 0, RESIDUAL_MASK_LOGIT, -RESIDUAL_MASK_LOGIT)
         return range_map, mask_logits
 
 
