@@ -69,6 +69,7 @@ class ReproduceConfig(StageParams):
 PRESETS: dict[str, ReproduceConfig] = {
     "tiny": ReproduceConfig(
         simulate="tiny",
+        drives=6,
         range_map="tiny-32x512",
         train="tiny",
         test_sequences=1,

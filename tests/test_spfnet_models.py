@@ -134,3 +134,28 @@ def test_tiny_models_forward_shapes() -> None:
 def test_config_rejects_unpaired_strides() -> None:
     with pytest.raises(ValueError, match="pair up"):
         ModelConfig(channels=(4, 8), strides=((2, 2),))
+
+
+def test_untrained_residual_model_is_the_identity_forecast():
+    """Residual output: zero-initialised output layers give back the last past scan and its mask."""
+    import torch
+
+    from stages.spfnet.models import build_model
+    from stages.spfnet.presets import get_preset
+
+    cfg = get_preset("tiny").model
+    assert cfg.output == "residual"
+    torch.manual_seed(0)
+    past = torch.rand(2, 3, cfg.height, cfg.width) * 60.0
+    past[past < 20.0] = 0.0
+    model = build_model(cfg).eval()
+    with torch.no_grad():
+        ranges, logits = model(past, 4)
+    assert ranges.shape == (2, 4, cfg.height, cfg.width)
+    assert torch.equal(ranges, past[:, -1:].expand_as(ranges))
+    assert torch.equal(logits > 0, (past[:, -1:] > 0).expand_as(logits))
+    paper = build_model(get_preset("kitti-1s").model.model_copy(update={"height": 32, "width": 512,
+                        "strides": cfg.strides, "channels": cfg.channels, "feature_dim": 16})).eval()
+    with torch.no_grad():
+        absolute, _ = paper(past, 1)
+    assert not torch.equal(absolute, past[:, -1:])
