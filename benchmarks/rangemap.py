@@ -27,7 +27,7 @@ import torch
 
 from stages.geometry import rangemap as rm
 
-DEFAULT_SCAN = Path("/work/shared/fixtures/real/kitti_odometry_scans/000000.bin")
+DEFAULT_SCAN = Path(__file__).resolve().parents[2] / "shared" / "fixtures" / "real" / "kitti_odometry_scans" / "000000.bin"
 RESULTS = Path(__file__).resolve().parent / "results" / "rangemap.json"
 
 

@@ -14,10 +14,11 @@ import os
 from prefect import flow, task
 from prefect.cache_policies import NO_CACHE
 
+from flows.detect_then_forecast import DetectThenForecastParams, run_detect_then_forecast
+from stages.baselines.stage import BaselineParams, run_baseline
 from stages.core.compute import dask_client
 from stages.core.config import StageParams, pick_preset
 from stages.core.store import ArtifactStore
-from stages.baselines.stage import BaselineParams, run_baseline
 from stages.evaluate.scans import ScanEvalParams, run_evaluate_scans
 from stages.evaluate.trajectory_report import TrajectoryEvalParams, run_evaluate_trajectories
 from stages.ingest.stage import IngestParams, run_ingest, run_subset, split_names
@@ -29,8 +30,6 @@ from stages.spfnet.train import run_train
 from stages.track.stage import TrackParams
 from stages.trajectories.stage import ForecastParams as TrajectoryForecastParams
 from stages.trajectories.stage import TrainForecasterParams, run_train_trajectory_forecaster
-
-from flows.detect_then_forecast import DetectThenForecastParams, run_detect_then_forecast
 
 
 class ReproduceConfig(StageParams):

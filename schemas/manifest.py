@@ -63,7 +63,7 @@ def package_versions() -> dict[str, str]:
 def build_manifest(**fields: Any) -> Manifest:
     """A manifest stamped with the time, host and package versions of this process."""
     return Manifest(
-        created=dt.datetime.now(dt.timezone.utc).isoformat(timespec="microseconds"),
+        created=dt.datetime.now(dt.UTC).isoformat(timespec="microseconds"),
         host=socket.gethostname(),
         packages=package_versions(),
         **fields,

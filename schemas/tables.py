@@ -80,7 +80,7 @@ def range_spec_json(schema: pa.Schema) -> str:
 
 def _fixed_list(values: np.ndarray, value_type: pa.DataType) -> pa.FixedSizeListArray:
     """(R, C) array -> fixed-size list array of R rows of C values."""
-    rows, width = values.shape
+    width = values.shape[1]
     flat = pa.array(np.ascontiguousarray(values).reshape(-1), type=value_type)
     return pa.FixedSizeListArray.from_arrays(flat, width)
 

@@ -6,8 +6,7 @@ import os
 from pathlib import Path
 
 import pytest
-
-REAL = Path(__file__).resolve().parents[2] / "shared" / "fixtures" / "real"
+from real_data import REAL
 
 
 @pytest.fixture(scope="session")

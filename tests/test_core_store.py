@@ -174,7 +174,7 @@ def test_killed_build_leaves_no_artifact_and_next_run_sweeps(tmp_path):
         ArtifactStore({str(root)!r}).run_stage("stage_a", "1", Params(), [], build)
         """
     )
-    proc = subprocess.run([sys.executable, "-c", script], cwd=os.getcwd())
+    proc = subprocess.run([sys.executable, "-c", script], cwd=os.getcwd(), check=False)
     assert proc.returncode == -9
     leftovers = os.listdir(root / "stage_a")
     assert len(leftovers) == 1 and leftovers[0].startswith(".tmp-")

@@ -5,8 +5,8 @@ from __future__ import annotations
 import json
 
 import pytest
-
 from flow_config import SMALL
+
 from flows.reproduce import PRESETS, reproduce
 from stages.core.errors import InputError
 from stages.core.store import ArtifactStore

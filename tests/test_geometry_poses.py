@@ -6,11 +6,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from real_data import REAL as REAL_ROOT
 
 from stages.core.errors import InputError
 from stages.geometry import poses as P
 
-REAL = Path("/work/shared/fixtures/real/kitti_raw_meta")
+REAL = REAL_ROOT / "kitti_raw_meta"
 CALIB_DIR = REAL / "2011_09_26_calib" / "2011_09_26"
 DRIVE = REAL / "2011_09_26_drive_0001_sync" / "2011_09_26" / "2011_09_26_drive_0001_sync"
 OXTS_FRAME = DRIVE / "oxts" / "data" / "0000000000.txt"

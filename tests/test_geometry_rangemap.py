@@ -8,11 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from real_data import REAL
 
 from stages.core.errors import InputError
 from stages.geometry import rangemap as rm
 
-SCANS_DIR = Path("/work/shared/fixtures/real/kitti_odometry_scans")
+SCANS_DIR = REAL / "kitti_odometry_scans"
 SCAN_FILES = sorted(SCANS_DIR.glob("*.bin")) if SCANS_DIR.is_dir() else []
 needs_scans = pytest.mark.skipif(not SCAN_FILES, reason=f"real KITTI scans absent at {SCANS_DIR}")
 

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from real_data import REAL
 
 from stages.core.errors import InputError
 from stages.geometry import poses as P
@@ -16,7 +17,6 @@ from stages.ingest.kitti_raw import KittiRawReader, discover_kitti_raw
 from stages.ingest.oxts import read_kitti_timestamps, read_oxts_folder
 from stages.ingest.tracklets import parse_tracklets, tracklets_to_boxes
 
-REAL = Path("/work/shared/fixtures/real")
 META = REAL / "kitti_raw_meta"
 CALIB = META / "2011_09_26_calib" / "2011_09_26"
 DRIVE = META / "2011_09_26_drive_0001_sync" / "2011_09_26" / "2011_09_26_drive_0001_sync"

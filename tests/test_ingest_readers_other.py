@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from real_data import REAL
 
 from stages.core.errors import InputError
 from stages.ingest.discover import discover
@@ -16,7 +17,6 @@ from stages.ingest.folder import FolderReader, read_pcd, read_scan_file
 from stages.ingest.nuscenes import global_boxes_to_sensor, quaternion_to_rotation, read_nuscenes_scan
 from stages.ingest.records import Boxes, read_bin_scan
 
-REAL = Path("/work/shared/fixtures/real")
 SCAN = REAL / "kitti_odometry_scans" / "000000.bin"
 SWEEPS = sorted((REAL / "nuscenes_sweep").glob("*.pcd.bin")) if (REAL / "nuscenes_sweep").is_dir() else []
 needs_scan = pytest.mark.skipif(not SCAN.is_file(), reason=f"real KITTI scan absent at {SCAN}")

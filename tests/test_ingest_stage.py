@@ -134,7 +134,7 @@ def test_split_keeps_the_test_set_fixed_as_drives_arrive(raw_two, tmp_path):
     dataset = ingest(store, raw_two)
     names = dataset.meta["sequence_names"]
     train, test = split_names(names, 1)
-    assert test == [sorted(names)[0]]
+    assert test == [min(names)]
     assert split_names([*names, "2030_01_01_drive_0099_sync"], 1)[1] == test
     subset = run_subset(store, dataset.version, train, "train")
     assert subset.meta["sequence_names"] == train
