@@ -156,10 +156,7 @@ def evaluate_trajectories_task(store_uri: str, gt: str, predictions: dict[str, s
     """AADE/AFDE of every method; the JSON report and the ADE-over-recall plot are copied to ``out_dir``."""
     store = ArtifactStore(store_uri)
     report = run_evaluate_trajectories(store, TrajectoryEvalParams(), gt, predictions)
-    os.makedirs(out_dir, exist_ok=True)
-    for name in report.files:
-        with open(os.path.join(out_dir, name), "wb") as f:
-            f.write(report.read_bytes(name))
+    report.export(out_dir)
     return report.version
 
 

@@ -46,10 +46,7 @@ def subsets_task(store_uri: str, dataset: str, test_sequences: int, drives: tupl
 @task(cache_policy=NO_CACHE)
 def scaling_report_task(store_uri: str, drives: tuple[int, ...], evaluations: list[str], out_dir: str) -> str:
     report = run_scaling_report(ArtifactStore(store_uri), ScalingReportParams(drives=drives), evaluations)
-    os.makedirs(out_dir, exist_ok=True)
-    for name in report.files:
-        with open(os.path.join(out_dir, name), "wb") as f:
-            f.write(report.read_bytes(name))
+    report.export(out_dir)
     return report.version
 
 

@@ -183,3 +183,12 @@ def test_killed_build_leaves_no_artifact_and_next_run_sweeps(tmp_path):
     art = store.run_stage("stage_a", "1", Params(), [], lambda w: w.write_bytes("full.bin", b"y"))
     assert os.listdir(root / "stage_a") == [art.version]
     assert art.files == ["full.bin"]
+
+
+def test_export_copies_every_payload_file(tmp_path):
+    store = ArtifactStore(f"memory://store-{uuid.uuid4().hex}")
+    art = store.run_stage("report", "1", Params(), [], lambda w: (w.write_bytes("a.md", b"# A"), w.write_json("b.json", [1])))
+    paths = art.export(str(tmp_path / "out"))
+    assert sorted(os.path.basename(p) for p in paths) == ["a.md", "b.json"]
+    assert (tmp_path / "out" / "a.md").read_bytes() == b"# A"
+    assert (tmp_path / "out" / "b.json").read_bytes() == art.read_bytes("b.json")

@@ -128,6 +128,17 @@ class Artifact:
         check_schema(pq.read_schema(path, filesystem=self.fs), source=path)
         return pq.read_table(path, columns=columns, filters=filters, filesystem=self.fs)
 
+    def export(self, folder: str) -> list[str]:
+        """Copy every payload file into the local ``folder`` (e.g. a report for people); returns the paths."""
+        os.makedirs(folder, exist_ok=True)
+        paths = []
+        for name in self.files:
+            path = os.path.join(folder, name)
+            with open(path, "wb") as f:
+                f.write(self.read_bytes(name))
+            paths.append(path)
+        return paths
+
     def verify(self) -> None:
         """Recompute every file's sha256 and size; raise ArtifactError on any mismatch."""
         for entry in self.manifest.files:

@@ -10,7 +10,6 @@ PNG pictures. With ``out_dir`` the same files are also written to that local fol
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -239,13 +238,5 @@ def run_evaluate_scans(store: ArtifactStore, params: ScanEvalParams, forecast_ve
 
     artifact = store.run_stage(STAGE, CODE_VERSION, params, [fi.artifact.version for fi in inputs], build)
     if params.out_dir:
-        write_out(artifact, params.out_dir)
+        artifact.export(params.out_dir)
     return artifact
-
-
-def write_out(artifact: Artifact, out_dir: str) -> None:
-    """Copy every report file of ``artifact`` into the local folder ``out_dir``."""
-    os.makedirs(out_dir, exist_ok=True)
-    for name in artifact.files:
-        with open(os.path.join(out_dir, name), "wb") as f:
-            f.write(artifact.read_bytes(name))

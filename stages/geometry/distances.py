@@ -32,7 +32,7 @@ def nearest_indices(query: np.ndarray, reference: np.ndarray, workers: int = 1) 
     query: (Q, 3), reference: (R, 3) with R >= 1, any float dtype (metres).
     Returns (Q,) int64 indices into `reference`.
     """
-    tree = cKDTree(np.asarray(reference, dtype=np.float64), balanced_tree=False, compact_nodes=False)
+    tree = cKDTree(np.asarray(reference, dtype=np.float64), leafsize=32, balanced_tree=False, compact_nodes=False)
     _, index = tree.query(np.asarray(query, dtype=np.float64), k=1, workers=workers)
     return np.asarray(index, dtype=np.int64)
 
