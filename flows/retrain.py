@@ -28,7 +28,7 @@ from stages.core.compute import dask_client
 from stages.core.config import pick_preset
 from stages.core.errors import ArtifactError
 from stages.core.store import ArtifactStore
-from stages.evaluate.scaling import single_method_cd
+from stages.evaluate.scaling import should_promote, single_method_cd
 from stages.simulate import existing_drive_numbers
 
 
@@ -48,7 +48,7 @@ def promote_task(store_uri: str, alias: str, candidate: str, candidate_eval: str
     store = ArtifactStore(store_uri)
     candidate_cd = single_method_cd(store.get(candidate_eval))
     current_cd = single_method_cd(store.get(current_eval)) if current_eval else None
-    promote = current is None or (candidate != current and candidate_cd < current_cd)
+    promote = should_promote(candidate, candidate_cd, current, current_cd)
     if promote:
         store.set_alias(alias, candidate)
     return {"alias": alias, "candidate": candidate, "candidate_cd": candidate_cd, "current": current,

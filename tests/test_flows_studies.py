@@ -50,3 +50,4 @@ def test_scaling_scores_each_size_on_the_same_test_drives(studies):
     assert all(r["cd"] > 0 and r["frames"] > 0 for r in records)
     assert json.loads(report.read_bytes("scaling.json")) == records
     assert report.read_bytes("scaling.png")[:4] == b"\x89PNG"
+

@@ -105,3 +105,10 @@ def single_method_cd(evaluation: Artifact) -> float:
     if values["cd"] is None:
         raise InputError(f"evaluation {evaluation.version} has no CD (every predicted cloud was empty)")
     return float(values["cd"])
+
+
+def should_promote(candidate: str, candidate_cd: float, current: str | None, current_cd: float | None) -> bool:
+    """Promote a new model when there is no current one, or when it is another model with a lower held-out CD."""
+    if current is None or current_cd is None:
+        return True
+    return candidate != current and candidate_cd < current_cd
