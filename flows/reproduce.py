@@ -20,6 +20,7 @@ from stages.core.compute import dask_client
 from stages.core.config import StageParams, pick_preset
 from stages.core.store import ArtifactStore
 from stages.evaluate.scans import ScanEvalParams, run_evaluate_scans
+from stages.evaluate.summary_report import SummaryParams, run_summary_report
 from stages.evaluate.trajectory_report import TrajectoryEvalParams, run_evaluate_trajectories
 from stages.ingest.stage import IngestParams, run_ingest, run_subset, split_names
 from stages.simulate import SimulateParams, preset_params, run_simulate
@@ -160,6 +161,14 @@ def evaluate_trajectories_task(store_uri: str, gt: str, predictions: dict[str, s
     return report.version
 
 
+@task(cache_policy=NO_CACHE)
+def summary_report_task(store_uri: str, title: str, scans: str, trajectories: str, out_dir: str) -> str:
+    """The run's front page (``README.md``), copied to the top of its report folder."""
+    report = run_summary_report(ArtifactStore(store_uri), SummaryParams(title=title), scans, trajectories)
+    report.export(out_dir)
+    return report.version
+
+
 def trajectory_methods(past: int, future: int, lstm: str, stochastic: str) -> dict[str, DetectThenForecastParams]:
     """The detect-then-forecast methods compared, by report name, all tracking ground-truth boxes."""
     track = TrackParams(past_frames=past, future_frames=future, detections="oracle")
@@ -213,6 +222,7 @@ def run_pipeline(
     trajectories = evaluate_trajectories_task(
         store, next(iter(predictions.values())), predictions, os.path.join(report_dir, "trajectories")
     )
+    front_page = summary_report_task(store, os.path.basename(report_dir), scans, trajectories, report_dir)
     return {
         "dataset": dataset,
         "train_dataset": train_set,
@@ -223,6 +233,7 @@ def run_pipeline(
         "trajectory_forecasters": {"lstm": lstm, "stochastic-lstm": stochastic},
         "trajectories": predictions,
         "trajectory_report": trajectories,
+        "front_page": front_page,
         "report_dir": report_dir,
     }
 

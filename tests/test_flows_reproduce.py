@@ -31,6 +31,9 @@ def test_flow_publishes_every_stage_and_the_reports(run):
     metrics = json.loads((report_dir / "trajectories" / "trajectory_metrics.json").read_text())
     assert set(metrics["methods"]) == set(summary["trajectories"])
     assert metrics["methods"]["oracle-tracks+CV"]["max_recall"] > 0.5
+    front = (report_dir / "README.md").read_text()
+    assert "| Setting | Metric | Identity | GT-Ego | SPFNet-RM |" in front and "| oracle-tracks+CV |" in front
+    assert "![ADE over recall](trajectories/ade_over_recall.png)" in front
     lineage = {a.stage for _, a in store.lineage(summary["scan_report"])}
     assert {"forecast", "train", "dataset", "ingest"} <= lineage
 
