@@ -14,6 +14,7 @@ from stages.evaluate.trajectory_report import PLOT_FILE, REPORT_FILE
 
 CODE_VERSION = "1"
 STAGE = "report"
+TRUTH_NAMES = {"points": "the raw scans (points table)", "rangemap": "range-map reconstructions of the true scans"}
 
 
 class SummaryParams(StageParams):
@@ -51,7 +52,7 @@ def summary_markdown(title: str, scans: Artifact, trajectories: Artifact) -> str
             "",
             "## Scan forecasting (Table 1 layout)",
             "",
-            f"Truth: {scans.meta['truth']} (raw scans unless it says rangemap). Protocol: `scans/report.md`.",
+            f"Truth: {TRUTH_NAMES[scans.meta['truth']]}. Protocol (CD, EMD subsampling): `scans/report.md`.",
             "",
             table1,
             "",
