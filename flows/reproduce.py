@@ -194,10 +194,14 @@ def default_raw_dir(store_uri: str, simulate_preset: str) -> str:
 
 
 def run_pipeline(
-    config: ReproduceConfig, store: str, raw: str, report_dir: str, nproc: int, address: str
+    config: ReproduceConfig, store: str, raw: str, simulate: bool, report_dir: str, nproc: int, address: str
 ) -> dict[str, object]:
-    """The stage calls of the flow, all data-parallel ones on the Dask scheduler at ``address``."""
-    simulate_task(config.simulate_params(), raw, address)
+    """The stage calls of the flow, all data-parallel ones on the Dask scheduler at ``address``.
+
+    ``simulate``: first make sure ``raw`` holds the preset's simulated drives (off for given drives).
+    """
+    if simulate:
+        simulate_task(config.simulate_params(), raw, address)
     dataset = ingest_task(store, raw, config.range_map, address)
     train_set, test_set = split_task(store, dataset, config.test_sequences)
     train_params = config.train_params()
@@ -250,6 +254,9 @@ def reproduce(
 ) -> dict[str, object]:
     """Run the whole pipeline of ``preset`` (or of ``config`` when given, named ``preset``).
 
+    Without ``raw_dir`` the preset's drives are simulated into ``<store>/_raw/<simulate preset>``;
+    with it, the KITTI raw drives there (real or simulated) are used as they are.
+
     Returns the artifact versions of every stage and the report folder.
     """
     config = config or pick_preset(PRESETS, preset, "reproduce")
@@ -257,7 +264,7 @@ def reproduce(
     report_dir = os.path.join(out_dir, preset)
     with dask_client(dask_address) as client:
         address = dask_address or client.scheduler.address
-        summary = run_pipeline(config, store, raw, report_dir, nproc, address)
+        summary = run_pipeline(config, store, raw, raw_dir is None, report_dir, nproc, address)
     summary = {"preset": preset, **summary}
     write_summary(report_dir, summary)
     return summary

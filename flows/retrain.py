@@ -67,7 +67,11 @@ def retrain(
     nproc: int = 1,
     dask_address: str | None = None,
 ) -> dict[str, object]:
-    """Ingest new drives (``add_drives`` > 0 simulates that many more first), retrain, maybe promote."""
+    """Ingest new drives, retrain, maybe promote.
+
+    ``add_drives`` > 0 simulates that many more drives first; a missing raw folder is simulated from
+    the preset; an existing one (real drives) is only read.
+    """
     config = config or pick_preset(PRESETS, preset, "reproduce")
     raw = raw_dir or default_raw_dir(store, config.simulate)
     sim = config.simulate_params()
@@ -76,7 +80,7 @@ def retrain(
     report_dir = os.path.join(out_dir, f"{preset}-retrain")
     with dask_client(dask_address) as client:
         address = dask_address or client.scheduler.address
-        if add_drives or not have:
+        if add_drives or not os.path.isdir(raw):
             simulate_task(sim, raw, address)
         dataset = ingest_task(store, raw, config.range_map, address)
         train_set, test_set = split_task(store, dataset, config.test_sequences)

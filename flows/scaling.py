@@ -72,7 +72,8 @@ def scaling(
     window = train_params.window
     with dask_client(dask_address) as client:
         address = dask_address or client.scheduler.address
-        simulate_task(sim, raw, address)
+        if raw_dir is None:
+            simulate_task(sim, raw, address)
         dataset = ingest_task(store, raw, config.range_map, address)
         subsets, test_set = subsets_task(store, dataset, config.test_sequences, drives)
         identity = baseline_task(store, "identity", window.past, window.future, test_set, address)

@@ -12,7 +12,7 @@ def register(app: typer.Typer) -> None:
     def reproduce(
         preset: str = typer.Option("tiny", help="tiny, kitti-1s or kitti-3s (flows.reproduce.PRESETS)."),
         store: str = typer.Option("data/", help="Artifact store root (any fsspec URI)."),
-        raw_dir: str = typer.Option(None, help="Raw drives folder; default <store>/_raw/<simulate preset>."),
+        raw_dir: str = typer.Option(None, help="KITTI raw drives to use as they are; default: simulate into <store>/_raw/<preset>."),
         out: str = typer.Option("reports", help="Folder for the human-readable reports."),
         nproc: int = typer.Option(1, help="Training processes (torchrun)."),
         dask_address: str = typer.Option(None, help="Dask scheduler address; default: a LocalCluster."),
@@ -31,7 +31,7 @@ def register(app: typer.Typer) -> None:
         preset: str = typer.Option("tiny", help="Setting of flows.reproduce.PRESETS."),
         drives: str = typer.Option("2,3", help="Comma-separated training-set sizes (drives)."),
         store: str = typer.Option("data/", help="Artifact store root (any fsspec URI)."),
-        raw_dir: str = typer.Option(None, help="Raw drives folder; default <store>/_raw/<simulate preset>."),
+        raw_dir: str = typer.Option(None, help="KITTI raw drives to use as they are; default: simulate into <store>/_raw/<preset>."),
         out: str = typer.Option("reports", help="Folder for the human-readable reports."),
         nproc: int = typer.Option(1, help="Training processes (torchrun)."),
         dask_address: str = typer.Option(None, help="Dask scheduler address; default: a LocalCluster."),
@@ -49,7 +49,7 @@ def register(app: typer.Typer) -> None:
     def retrain(
         preset: str = typer.Option("tiny", help="Setting of flows.reproduce.PRESETS."),
         store: str = typer.Option("data/", help="Artifact store root (any fsspec URI)."),
-        raw_dir: str = typer.Option(None, help="Raw drives folder; default <store>/_raw/<simulate preset>."),
+        raw_dir: str = typer.Option(None, help="KITTI raw drives to use as they are; default: simulate into <store>/_raw/<preset>."),
         add_drives: int = typer.Option(0, help="Simulate this many new drives first (simulated data only)."),
         alias: str = typer.Option("production", help="Alias moved to the new model when it is better."),
         out: str = typer.Option("reports", help="Folder for the human-readable reports."),
