@@ -50,3 +50,12 @@ def test_unknown_preset_is_a_clear_error(prefect_harness, tmp_path):
     assert "tiny" in PRESETS
     with pytest.raises(InputError, match="unknown reproduce preset 'nope'"):
         reproduce.fn(preset="nope", store=str(tmp_path))
+
+
+def test_a_given_raw_folder_is_only_read(prefect_harness, tmp_path):
+    raw = tmp_path / "raw"
+    raw.mkdir()
+    with pytest.raises(InputError, match="no kitti-raw sequences"):
+        reproduce(preset="small", config=SMALL, store=str(tmp_path / "store"), raw_dir=str(raw),
+                  out_dir=str(tmp_path / "reports"))
+    assert list(raw.iterdir()) == []
