@@ -6,16 +6,23 @@ import json
 
 import typer
 
+PRESET = typer.Option("tiny", help="End-to-end setting: tiny, kitti-1s or kitti-3s (flows.reproduce.PRESETS).")
+STORE = typer.Option("data/", help="Artifact store root (any fsspec URI).")
+RAW_DIR = typer.Option(None, help="KITTI raw drives to use as they are; default: simulate into <store>/_raw/<preset>.")
+OUT = typer.Option("reports", help="Folder for the human-readable reports.")
+NPROC = typer.Option(1, help="Training processes (torchrun).")
+DASK_ADDRESS = typer.Option(None, help="Dask scheduler address; default: a LocalCluster.")
+
 
 def register(app: typer.Typer) -> None:
     @app.command("reproduce")
     def reproduce(
-        preset: str = typer.Option("tiny", help="tiny, kitti-1s or kitti-3s (flows.reproduce.PRESETS)."),
-        store: str = typer.Option("data/", help="Artifact store root (any fsspec URI)."),
-        raw_dir: str = typer.Option(None, help="KITTI raw drives to use as they are; default: simulate into <store>/_raw/<preset>."),
-        out: str = typer.Option("reports", help="Folder for the human-readable reports."),
-        nproc: int = typer.Option(1, help="Training processes (torchrun)."),
-        dask_address: str = typer.Option(None, help="Dask scheduler address; default: a LocalCluster."),
+        preset: str = PRESET,
+        store: str = STORE,
+        raw_dir: str = RAW_DIR,
+        out: str = OUT,
+        nproc: int = NPROC,
+        dask_address: str = DASK_ADDRESS,
     ) -> None:
         """Simulate, ingest, train, forecast, run baselines and evaluate; prints the report folder last."""
         from flows.reproduce import reproduce as reproduce_flow
@@ -28,13 +35,13 @@ def register(app: typer.Typer) -> None:
 
     @app.command("scaling")
     def scaling(
-        preset: str = typer.Option("tiny", help="Setting of flows.reproduce.PRESETS."),
+        preset: str = PRESET,
         drives: str = typer.Option("2,3", help="Comma-separated training-set sizes (drives)."),
-        store: str = typer.Option("data/", help="Artifact store root (any fsspec URI)."),
-        raw_dir: str = typer.Option(None, help="KITTI raw drives to use as they are; default: simulate into <store>/_raw/<preset>."),
-        out: str = typer.Option("reports", help="Folder for the human-readable reports."),
-        nproc: int = typer.Option(1, help="Training processes (torchrun)."),
-        dask_address: str = typer.Option(None, help="Dask scheduler address; default: a LocalCluster."),
+        store: str = STORE,
+        raw_dir: str = RAW_DIR,
+        out: str = OUT,
+        nproc: int = NPROC,
+        dask_address: str = DASK_ADDRESS,
     ) -> None:
         """Data-scaling study: CD/EMD on fixed test drives vs. training drives; prints the report folder last."""
         from flows.scaling import scaling as scaling_flow
@@ -47,15 +54,15 @@ def register(app: typer.Typer) -> None:
 
     @app.command("retrain")
     def retrain(
-        preset: str = typer.Option("tiny", help="Setting of flows.reproduce.PRESETS."),
-        store: str = typer.Option("data/", help="Artifact store root (any fsspec URI)."),
-        raw_dir: str = typer.Option(None, help="KITTI raw drives to use as they are; default: simulate into <store>/_raw/<preset>."),
+        preset: str = PRESET,
+        store: str = STORE,
+        raw_dir: str = RAW_DIR,
         add_drives: int = typer.Option(0, help="Simulate this many new drives first (simulated data only)."),
         alias: str = typer.Option("production", help="Alias moved to the new model when it is better."),
-        out: str = typer.Option("reports", help="Folder for the human-readable reports."),
+        out: str = OUT,
         cron: str = typer.Option(None, help="Serve the flow on this cron schedule instead of running once."),
-        nproc: int = typer.Option(1, help="Training processes (torchrun)."),
-        dask_address: str = typer.Option(None, help="Dask scheduler address; default: a LocalCluster."),
+        nproc: int = NPROC,
+        dask_address: str = DASK_ADDRESS,
     ) -> None:
         """Ingest new drives, retrain SPFNet, promote it if it beats the current model; prints the decision."""
         from flows.retrain import retrain as retrain_flow
