@@ -39,7 +39,7 @@ import torch
 
 from schemas.meta import DatasetMeta
 from stages.core.store import ArtifactStore
-from stages.detect.config import AugmentConfig, DetectorData, TrainDetectorParams
+from stages.detect.config import AugmentConfig, DetectorConfig, DetectorData, GridConfig, TrainDetectorParams
 from stages.detect.presets import get_preset
 from stages.detect.stage import DetectParams, run_detect
 from stages.detect.train import run_train_detector
@@ -56,17 +56,21 @@ BASE_AUGMENT = AugmentConfig(flip_y=True, rotation=0.0, scale=(0.95, 1.05))
 AREAS = {"grid": EvalArea((-25.6, 25.6), (-25.6, 25.6), 5), "report": EvalArea((-40.0, 40.0), (-40.0, 40.0), 5)}
 
 
-def _variant(epochs: int, val_fraction: float | None, rotation: float = 0.0,
-             translation: tuple[float, float, float] = (0.0, 0.0, 0.0), lr: float = 3e-3,
-             regression_weight: float = 0.25) -> Callable[[], TrainDetectorParams]:
-    """The pre-study `tiny` detector with epochs, validation share, rotation, translation jitter, peak
-    learning rate and regression loss weight set; val_fraction None: all training drives learn, every
-    10th frame validates."""
+GRID_40 = GridConfig(x_range=(-40.0, 40.0), y_range=(-40.0, 40.0), z_range=(-3.0, 2.0), pillar_size=0.5)
+"""A grid over the whole scored area of the end-to-end report, at 0.5 m pillars (160 x 160)."""
+
+
+def _variant(epochs: int, val_fraction: float | None, rotation: float = 0.0, lr: float = 3e-3,
+             regression_weight: float = 0.25, grid: GridConfig | None = None) -> Callable[[], TrainDetectorParams]:
+    """The pre-study `tiny` detector with epochs, validation share, rotation, peak learning rate,
+    regression loss weight and grid set; val_fraction None: all training drives learn, every 10th frame
+    validates."""
     def make() -> TrainDetectorParams:
-        augment = BASE_AUGMENT.model_copy(update={"rotation": rotation, "translation_std": translation})
+        augment = BASE_AUGMENT.model_copy(update={"rotation": rotation})
         params = get_preset("tiny", epochs=epochs, augment=augment, lr=lr)
         target = params.model.target.model_copy(update={"regression_weight": regression_weight})
-        params = params.model_copy(update={"model": params.model.model_copy(update={"target": target})})
+        model = params.model.model_copy(update={"target": target, "grid": grid or params.model.grid})
+        params = params.model_copy(update={"model": DetectorConfig.model_validate(model.model_dump())})
         data = DetectorData(val_every=10) if val_fraction is None else DetectorData(val_fraction=val_fraction)
         return params.model_copy(update={"data": data})
     return make
@@ -75,17 +79,14 @@ def _variant(epochs: int, val_fraction: float | None, rotation: float = 0.0,
 VARIANTS: dict[str, tuple[str, Callable[[], TrainDetectorParams]]] = {
     "base": ("pre-study tiny: 12 epochs, val 0.3 (3 drives learn), mirror + scale", _variant(12, 0.3)),
     "base-6ep": ("as base, 6 epochs", _variant(6, 0.3)),
-    "rot45-6ep": ("as base, rotation +-pi/4, 6 epochs", _variant(6, 0.3, math.pi / 4)),
     "val20-5ep": ("val 0.2 (4 drives learn), 5 epochs, mirror + scale", _variant(5, 0.2)),
     "val20-rot45-5ep": ("val 0.2, rotation +-pi/4, 5 epochs", _variant(5, 0.2, math.pi / 4)),
     "val20-5ep-lr6e-3": ("val 0.2, 5 epochs, peak lr 6e-3", _variant(5, 0.2, lr=6e-3)),
-    "val20-9ep": ("val 0.2, 9 epochs (the base's 1,080 steps)", _variant(9, 0.2)),
-    "val20-rot45-9ep": ("val 0.2, rotation +-pi/4, 9 epochs", _variant(9, 0.2, math.pi / 4)),
-    "all5-5ep": ("all 5 drives learn (every 10th frame validates), 5 epochs", _variant(5, None)),
     "val20-5ep-reg1": ("val 0.2, 5 epochs, regression weight 1.0 (was 0.25)", _variant(5, 0.2, regression_weight=1.0)),
-    "val20-rot180-5ep": ("val 0.2, full rotation +-pi, 5 epochs", _variant(5, 0.2, math.pi)),
-    "val20-rot45-shift-5ep": ("val 0.2, rotation +-pi/4, translation jitter std (0.5, 0.5, 0.1) m, 5 epochs",
-                              _variant(5, 0.2, math.pi / 4, (0.5, 0.5, 0.1))),
+    "val20-9ep": ("val 0.2, 9 epochs (the base's 1,080 steps)", _variant(9, 0.2)),
+    "all5-5ep": ("all 5 drives learn (every 10th frame validates), 5 epochs", _variant(5, None)),
+    "grid40-val20-5ep": ("val 0.2, 5 epochs, grid x, y in [-40, 40] m at 0.5 m pillars (160 x 160)",
+                         _variant(5, 0.2, grid=GRID_40)),
 }
 
 

@@ -101,24 +101,13 @@ def test_augmentation_keeps_points_inside_their_boxes() -> None:
     inside = np.concatenate([b[:3] + rng.uniform(-0.3, 0.3, (50, 3)) * [1, 1, 1] for b in boxes])
     points = np.concatenate([inside, rng.uniform(-30, 30, (200, 3))]).astype(np.float32)
     before = points_in_boxes(points, boxes)
-    cfg = AugmentConfig(rotation=math.pi, scale=(0.9, 1.1), translation_std=(1.0, 1.0, 0.2))
+    cfg = AugmentConfig(rotation=math.pi, scale=(0.9, 1.1))
     for index in range(5):
         moved, moved_boxes = augment_scan(points, boxes, cfg, sample_rng(0, 1, index))
         np.testing.assert_array_equal(points_in_boxes(moved, moved_boxes), before)
     a = augment_scan(points, boxes, cfg, sample_rng(3, 2, 7))
     b = augment_scan(points, boxes, cfg, sample_rng(3, 2, 7))
     np.testing.assert_array_equal(a[0], b[0])
-
-
-def test_translation_shifts_points_and_boxes_alike() -> None:
-    points = np.array([[1.0, 2.0, 0.0], [-4.0, 0.5, -1.0]], dtype=np.float32)
-    boxes = np.array([[1.0, 2.0, 0.0, 4.0, 2.0, 1.5, 0.3]])
-    cfg = AugmentConfig(flip_y=False, rotation=0.0, scale=(1.0, 1.0), translation_std=(2.0, 2.0, 0.5))
-    moved, moved_boxes = augment_scan(points, boxes, cfg, sample_rng(0, 0, 0))
-    shift = moved_boxes[0, :3] - boxes[0, :3]
-    assert np.all(np.abs(shift) > 1e-3)
-    np.testing.assert_allclose(moved - points, np.tile(shift, (2, 1)), atol=1e-5)
-    np.testing.assert_array_equal(moved_boxes[0, 3:], boxes[0, 3:])
 
 
 @pytest.mark.parametrize("preset, shape", [("tiny", (64, 64)), ("kitti", (248, 216))])

@@ -1,4 +1,4 @@
-"""Global augmentations of a training scan with its boxes: mirror, rotation about z, scaling, translation.
+"""Global augmentations of a training scan with its boxes: mirror, rotation about z, scaling.
 
 Drawn from a generator seeded by (seed, epoch, sample index), so a resumed run sees exactly the
 augmentations the uninterrupted run would have seen.
@@ -19,7 +19,7 @@ def sample_rng(seed: int, epoch: int, index: int) -> np.random.Generator:
 def augment_scan(
     points: np.ndarray, boxes: np.ndarray, cfg: AugmentConfig, rng: np.random.Generator
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Points (P, 3+) and boxes (N, 7) mirrored in y, rotated about z, scaled and shifted, consistently."""
+    """Points (P, 3+) and boxes (N, 7) mirrored in y, rotated about z and scaled, consistently."""
     points = np.array(points, dtype=np.float32, copy=True)
     boxes = np.array(boxes, dtype=np.float64, copy=True).reshape(-1, 7)
     if cfg.flip_y and rng.random() < 0.5:
@@ -35,8 +35,4 @@ def augment_scan(
     factor = rng.uniform(*cfg.scale)
     points[:, :3] *= np.float32(factor)
     boxes[:, :6] *= factor
-    if any(cfg.translation_std):
-        shift = rng.normal(0.0, cfg.translation_std)
-        points[:, :3] += shift.astype(np.float32)
-        boxes[:, :3] += shift
     return points, boxes

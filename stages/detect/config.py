@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from typing import Literal
 
-from pydantic import Field, NonNegativeFloat, model_validator
+from pydantic import Field, model_validator
 
 from stages.core.config import StageParams
 
@@ -147,8 +147,7 @@ class DetectorConfig(StageParams):
 
 
 class AugmentConfig(StageParams):
-    """Global augmentations of a training scan and its boxes, drawn from a seeded per-sample RNG
-    (in this order: mirror, rotation, scale, translation)."""
+    """Global augmentations of a training scan and its boxes, drawn from a seeded per-sample RNG."""
 
     flip_y: bool = True
     """Mirror y -> -y (yaw -> -yaw) with probability 1/2."""
@@ -156,8 +155,6 @@ class AugmentConfig(StageParams):
     """Rotate about z by an angle uniform in [-rotation, rotation] (radians)."""
     scale: tuple[float, float] = (0.95, 1.05)
     """Scale coordinates and sizes by a factor uniform in this range."""
-    translation_std: tuple[NonNegativeFloat, NonNegativeFloat, NonNegativeFloat] = (0.0, 0.0, 0.0)
-    """Shift the whole scene by a normal offset with these standard deviations in x, y, z (metres)."""
 
 
 class DetectorOptim(StageParams):
