@@ -9,7 +9,7 @@ os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "120")
 
 DEFAULT_PRESET = "tiny"
 """The end-to-end setting (flows.reproduce.PRESETS) the flows and their commands run unless told otherwise."""
-PRESET_NAMES = ("tiny", "bench", "tiny-learned", "kitti-1s", "kitti-3s")
+PRESET_NAMES = ("tiny", "tiny-clustering", "bench", "kitti-1s", "kitti-3s")
 """The names of flows.reproduce.PRESETS, for the commands' help (which must not import the flows)."""
 DEFAULT_REPORTS = "reports"
 """The folder the flows copy their human-readable reports into (one sub-folder per run)."""

@@ -170,7 +170,7 @@ def variant(base: ReproduceConfig, **changes: Any) -> ReproduceConfig:
     return ReproduceConfig.model_validate({**base.model_dump(), **changes})
 
 
-TINY = ReproduceConfig(
+TINY_CLUSTERING = ReproduceConfig(
     simulate="tiny",
     drives=6,
     range_map="tiny-32x512",
@@ -180,21 +180,24 @@ TINY = ReproduceConfig(
     emd_points=1024,
     eval_origin_stride=5,
 )
+TINY = variant(TINY_CLUSTERING, detector_preset="tiny", finetune=FinetuneParams(origin_stride=5))
 KITTI_1S = ReproduceConfig(
     simulate="kitti-like", range_map="paper-120x1024", train="kitti-1s", test_sequences=4, horizons=(1.0,),
     detector_preset="kitti",
 )
 PRESETS: dict[str, ReproduceConfig] = {
+    # tiny: the demo that runs all of it. The learned pillar detector (pretrained on the training drives,
+    # fine-tuned on SPFNet's forecasts of them) is the headline; the clustering detector's rows stay.
     "tiny": TINY,
+    # tiny-clustering: the same scans, SPFNet and baselines with only the label-free clustering detector.
+    "tiny-clustering": TINY_CLUSTERING,
     # bench: the 1 s horizon (M = N = 10 at 10 Hz) on 24 tiny-sensor drives (4 test, 20 for training of which
     # SPFNet holds 20% out for validation: 16 training drives), both decoders at the same budget
-    # (stages.spfnet.presets.BENCH_OPTIM), Table 1 against all five baselines.
+    # (stages.spfnet.presets.BENCH_OPTIM), Table 1 against all five baselines; clustering detector.
     "bench": variant(
-        TINY, drives=24, train="bench-absolute", extra_train=("bench-residual",), test_sequences=4, horizons=(1.0,)
+        TINY_CLUSTERING, drives=24, train="bench-absolute", extra_train=("bench-residual",), test_sequences=4,
+        horizons=(1.0,),
     ),
-    # tiny with the learned pillar detector as the headline (pretrained on the training drives, fine-tuned
-    # on SPFNet's forecasts of them); the clustering rows stay. Not timed against the 10-minute budget.
-    "tiny-learned": variant(TINY, detector_preset="tiny", finetune=FinetuneParams(origin_stride=5)),
     "kitti-1s": KITTI_1S,
     "kitti-3s": variant(KITTI_1S, train="kitti-3s", horizons=(1.0, 3.0)),
 }

@@ -35,3 +35,12 @@ def test_every_named_setting_resolves():
 
 def test_the_commands_name_every_reproduce_preset() -> None:
     assert PRESET_NAMES == tuple(PRESETS)
+
+
+def test_tiny_runs_all_of_spf2_and_tiny_clustering_differs_only_in_the_detector() -> None:
+    tiny, clustering = PRESETS["tiny"], PRESETS["tiny-clustering"]
+    assert tiny.detector_preset == "tiny" and clustering.detector_preset is None
+    assert tiny.finetune.origin_stride == 5
+    shared = {k: v for k, v in tiny.model_dump().items() if k not in ("detector_preset", "finetune")}
+    assert shared == {k: v for k, v in clustering.model_dump().items() if k not in ("detector_preset", "finetune")}
+    assert PRESETS["bench"].detector_preset is None  # bench judges scan forecasts; clustering rows only
