@@ -43,6 +43,7 @@ from stages.core.compute import dask_client
 from stages.core.config import DEFAULT_STORE, StageParams, pick_preset
 from stages.detect.config import FinetuneParams
 from stages.detect.presets import get_preset as detector_preset
+from stages.evaluate.detection_report import DetectionEvalParams
 from stages.evaluate.scan_report import ScanEvalParams
 from stages.evaluate.summary_report import SummaryParams
 from stages.evaluate.tracking_report import TrackingEvalParams
@@ -93,6 +94,8 @@ class ReproduceConfig(StageParams):
     """Fine-tuning of the learned detector on forecasts."""
     forecast_then_detect: tuple[str, ...] = ("identity", "gt-ego", "sceneflow")
     """Baselines (of ``baselines``) whose forecasts also feed forecast-then-detect, besides SPFNet."""
+    detection_eval: DetectionEvalParams = DetectionEvalParams()
+    """The ground area (sensor frame) and visibility rule of the AP table; every detector is scored on it."""
     tracking_max_range: float = 50.0
     """Tracking evaluation: boxes farther than this from the sensor (m) are not scored."""
     clustering_forecasters: tuple[str, ...] | None = None
@@ -180,7 +183,12 @@ TINY_CLUSTERING = ReproduceConfig(
     emd_points=1024,
     eval_origin_stride=5,
 )
-TINY = variant(TINY_CLUSTERING, detector_preset="tiny", finetune=FinetuneParams(origin_stride=5))
+TINY = variant(
+    TINY_CLUSTERING, detector_preset="tiny", finetune=FinetuneParams(origin_stride=5),
+    detection_eval=DetectionEvalParams(x_range=(-25.6, 25.6), y_range=(-25.6, 25.6)),
+)
+"""AP is scored over the `tiny` detector's grid (+-25.6 m), where it can see: over +-40 m a third of the test
+drive's cars lie outside its grid and count as misses (benchmarks/detect_generalisation.py)."""
 KITTI_1S = ReproduceConfig(
     simulate="kitti-like", range_map="paper-120x1024", train="kitti-1s", test_sequences=4, horizons=(1.0,),
     detector_preset="kitti",
@@ -262,7 +270,9 @@ def run_pipeline(
     predictions, methods, tracks, scored = trajectory_pipelines(
         detectors, store, test_set, window, scan_forecasts, lstm, stochastic, address, call
     )
-    detection_report = call(evaluate_detections_task, store, {**scored, **pretrained_on_forecasts})
+    detection_report = call(
+        evaluate_detections_task, store, config.detection_eval, {**scored, **pretrained_on_forecasts}
+    )
     trajectories = call(
         evaluate_trajectories_task, store, predictions, os.path.join(report_dir, "trajectories"),
     )

@@ -209,9 +209,9 @@ def evaluate_trajectories_task(store_uri: str, predictions: dict[str, str], out_
 
 
 @task(cache_policy=NO_CACHE)
-def evaluate_detections_task(store_uri: str, detections: dict[str, str]) -> str:
-    """AP|R40 of detections artifacts (label -> version)."""
-    return run_evaluate_detections(ArtifactStore(store_uri), DetectionEvalParams(), detections).version
+def evaluate_detections_task(store_uri: str, params: DetectionEvalParams, detections: dict[str, str]) -> str:
+    """AP|R40 of detections artifacts (label -> version) over the area of ``params``."""
+    return run_evaluate_detections(ArtifactStore(store_uri), params, detections).version
 
 
 @task(cache_policy=NO_CACHE)

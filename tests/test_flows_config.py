@@ -41,6 +41,7 @@ def test_tiny_runs_all_of_spf2_and_tiny_clustering_differs_only_in_the_detector(
     tiny, clustering = PRESETS["tiny"], PRESETS["tiny-clustering"]
     assert tiny.detector_preset == "tiny" and clustering.detector_preset is None
     assert tiny.finetune.origin_stride == 5
-    shared = {k: v for k, v in tiny.model_dump().items() if k not in ("detector_preset", "finetune")}
-    assert shared == {k: v for k, v in clustering.model_dump().items() if k not in ("detector_preset", "finetune")}
+    assert tiny.detection_eval.x_range == tiny.detection_eval.y_range == (-25.6, 25.6)  # the tiny detector's grid
+    shared = {k: v for k, v in tiny.model_dump().items() if k not in ("detector_preset", "finetune", "detection_eval")}
+    assert shared == {k: v for k, v in clustering.model_dump().items() if k not in ("detector_preset", "finetune", "detection_eval")}
     assert PRESETS["bench"].detector_preset is None  # bench judges scan forecasts; clustering rows only
