@@ -12,10 +12,10 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Callable
-from typing import Any
+from typing import Annotated, Any
 
 from prefect import flow
-from pydantic import field_validator
+from pydantic import AfterValidator, field_validator
 
 from flows import DEFAULT_PRESET, DEFAULT_REPORTS
 from flows.spf2 import DetectorSetup, trajectory_pipelines
@@ -55,6 +55,24 @@ from stages.spfnet.presets import get_preset as train_preset
 from stages.trajectories.train import TrainForecasterParams
 
 
+def known_preset(resolve: Callable[[str], object]) -> AfterValidator:
+    """A field check that ``resolve(name)`` knows the preset name: its InputError (a ValueError) becomes
+    a pydantic ValidationError naming the field."""
+
+    def check(name: str) -> str:
+        resolve(name)
+        return name
+
+    return AfterValidator(check)
+
+
+# preset names, each checked against its registry when a config is built
+SimulatePreset = Annotated[str, known_preset(preset_params)]
+RangeMapPreset = Annotated[str, known_preset(range_preset)]
+TrainPreset = Annotated[str, known_preset(train_preset)]
+DetectorPreset = Annotated[str, known_preset(detector_preset)]
+
+
 class ReproduceConfig(StageParams):
     """One named end-to-end setting: which data, which range map, which model, which baselines.
 
@@ -62,13 +80,13 @@ class ReproduceConfig(StageParams):
     (a pydantic ValidationError naming the field), before anything is simulated or trained.
     """
 
-    simulate: str
+    simulate: SimulatePreset
     """Simulator dataset preset (stages.simulate.config.PRESETS)."""
-    range_map: str
+    range_map: RangeMapPreset
     """Range-map preset of the frames tables (stages.geometry.rangemap.PRESETS)."""
-    train: str
+    train: TrainPreset
     """SPFNet training preset (stages.spfnet.presets.PRESETS); it fixes M and N."""
-    extra_train: tuple[str, ...] = ()
+    extra_train: tuple[TrainPreset, ...] = ()
     """More SPFNet presets trained on the same data with the same window (e.g. another decoder); each gets
     its own rows in Table 1, labelled with its preset."""
     test_sequences: int
@@ -86,7 +104,7 @@ class ReproduceConfig(StageParams):
     """Subsample size of each cloud for the exact EMD (the report states it)."""
     eval_origin_stride: int = 1
     """Score windows whose origin frame is a multiple of this (1: every window)."""
-    detector_preset: str | None = None
+    detector_preset: DetectorPreset | None = None
     """Learned detector (stages.detect.presets) trained on the training drives and fine-tuned on SPFNet
     forecasts of them: the headline rows (pretrained on real scans, fine-tuned on forecasts). None: the
     label-free clustering detector is the headline."""
@@ -101,38 +119,6 @@ class ReproduceConfig(StageParams):
     clustering_forecasters: tuple[str, ...] | None = None
     """With a learned headline detector, the scan forecasters (labels, e.g. ``SPFNet``) whose clustering
     rows are kept too (None: all)."""
-
-    @field_validator("simulate")
-    @classmethod
-    def _known_simulate(cls, name: str) -> str:
-        preset_params(name)
-        return name
-
-    @field_validator("range_map")
-    @classmethod
-    def _known_range_map(cls, name: str) -> str:
-        range_preset(name)
-        return name
-
-    @field_validator("train")
-    @classmethod
-    def _known_train(cls, name: str) -> str:
-        train_preset(name)
-        return name
-
-    @field_validator("extra_train")
-    @classmethod
-    def _known_extra_train(cls, names: tuple[str, ...]) -> tuple[str, ...]:
-        for name in names:
-            train_preset(name)
-        return names
-
-    @field_validator("detector_preset")
-    @classmethod
-    def _known_detector(cls, name: str | None) -> str | None:
-        if name is not None:
-            detector_preset(name)
-        return name
 
     @field_validator("baselines")
     @classmethod
