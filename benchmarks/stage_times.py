@@ -23,7 +23,6 @@ import sys
 import tempfile
 import time
 from collections import defaultdict
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -77,13 +76,13 @@ def profile(preset: str, store: str, out_dir: str) -> dict[str, Any]:
     from flows.reproduce import resolve_setting, run_pipeline
     from stages.core.compute import dask_client
 
-    config, raw = resolve_setting(preset, None, store, None)
+    run = resolve_setting(preset, None, store, None, out_dir)
     clock = StageClock()
     load_before = os.getloadavg()
     start, cpu_start = time.perf_counter(), tree_cpu_seconds()
     with dask_client(None) as client:
         cluster_cpu = tree_cpu_seconds()
-        run_pipeline(config, store, raw, True, os.path.join(out_dir, preset), 1, client.scheduler.address, call=clock)
+        run_pipeline(run, 1, client.scheduler.address, call=clock)
         total_cpu = tree_cpu_seconds() - cpu_start
     return {
         "benchmark": "stage_times",

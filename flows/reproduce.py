@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Callable
-from typing import Annotated, Any
+from typing import Annotated, Any, NamedTuple, TypeVar
 
 from prefect import flow
 from pydantic import AfterValidator, field_validator
@@ -53,6 +53,8 @@ from stages.simulate.stage import raw_drives_dir
 from stages.spfnet.config import TrainParams
 from stages.spfnet.presets import get_preset as train_preset
 from stages.trajectories.train import TrainForecasterParams
+
+T = TypeVar("T")
 
 
 def known_preset(resolve: Callable[[str], object]) -> AfterValidator:
@@ -197,24 +199,49 @@ PRESETS: dict[str, ReproduceConfig] = {
 }
 
 
+class RunSetting(NamedTuple):
+    """What one run of a flow works on, resolved once from the flow's parameters by :func:`resolve_setting`."""
+
+    preset: str
+    config: ReproduceConfig
+    store: str
+    raw: str
+    """The KITTI raw drives: the folder given, or the store's folder of the simulate preset's drives."""
+    simulated: bool
+    """No folder was given: the drives are the simulate preset's, simulated into ``raw`` first."""
+    report_dir: str
+    """``<out_dir>/<preset><suffix>``: where the run's human-readable reports go."""
+
+
+def resolve_setting(
+    preset: str, config: ReproduceConfig | None, store: str, raw_dir: str | None, out_dir: str, suffix: str = ""
+) -> RunSetting:
+    """The setting of a run: ``config`` or the preset's (an unknown preset is an InputError), ``raw_dir`` or
+    the store's folder of its drives, the report folder. Shared by the reproduce, scaling and retrain flows
+    and their cached reruns."""
+    config = config or pick_preset(PRESETS, preset, "reproduce")
+    raw = raw_dir or raw_drives_dir(store, config.simulate)
+    return RunSetting(preset, config, store, raw, raw_dir is None, os.path.join(out_dir, preset + suffix))
+
+
+def on_dask(dask_address: str | None, pipeline: Callable[[str], T]) -> T:
+    """``pipeline(address)`` on the Dask scheduler at ``dask_address``, or on a LocalCluster started for it."""
+    with dask_client(dask_address) as client:
+        return pipeline(dask_address or client.scheduler.address)
+
+
 def run_pipeline(
-    config: ReproduceConfig,
-    store: str,
-    raw: str,
-    simulate: bool,
-    report_dir: str,
-    nproc: int,
-    address: str | None,
-    call: Callable[..., Any] = as_prefect_task,
+    run: RunSetting, nproc: int, address: str | None, call: Callable[..., Any] = as_prefect_task
 ) -> dict[str, object]:
     """The stage calls of the flow, all data-parallel ones on the Dask scheduler at ``address``.
 
-    ``simulate``: first make sure ``raw`` holds the preset's simulated drives (off for given drives).
+    When ``run.simulated``, first make sure ``run.raw`` holds the preset's simulated drives.
     ``call(task, *args)`` runs each task (a Prefect task run, or its plain body).
     """
-    if simulate:
-        call(simulate_task, config.simulate_params(), raw, address)
-    dataset = call(ingest_task, store, raw, config.range_map, address)
+    config, store, report_dir = run.config, run.store, run.report_dir
+    if run.simulated:
+        call(simulate_task, config.simulate_params(), run.raw, address)
+    dataset = call(ingest_task, store, run.raw, config.range_map, address)
     train_set, test_set = call(split_task, store, dataset, config.test_sequences)
     all_params = config.all_train_params()
     models = [call(train_task, store, params, train_set, nproc) for params in all_params]
@@ -291,15 +318,6 @@ def run_pipeline(
     }
 
 
-def resolve_setting(
-    preset: str, config: ReproduceConfig | None, store: str, raw_dir: str | None
-) -> tuple[ReproduceConfig, str]:
-    """(config, raw folder) of a run: ``config`` or the preset's; ``raw_dir`` or the store's folder of the
-    simulate preset's drives. Shared by the reproduce, scaling and retrain flows."""
-    config = config or pick_preset(PRESETS, preset, "reproduce")
-    return config, raw_dir or raw_drives_dir(store, config.simulate)
-
-
 @flow(name="spf2-reproduce", log_prints=True)
 def reproduce(
     preset: str = DEFAULT_PRESET,
@@ -317,14 +335,8 @@ def reproduce(
 
     Returns the artifact versions of every stage and the report folder.
     """
-    config, raw = resolve_setting(preset, config, store, raw_dir)
-    report_dir = os.path.join(out_dir, preset)
-    with dask_client(dask_address) as client:
-        address = dask_address or client.scheduler.address
-        summary = run_pipeline(config, store, raw, raw_dir is None, report_dir, nproc, address)
-    summary = {"preset": preset, **summary}
-    write_summary(report_dir, summary)
-    return summary
+    run = resolve_setting(preset, config, store, raw_dir, out_dir)
+    return publish_summary(run, on_dask(dask_address, lambda address: run_pipeline(run, nproc, address)))
 
 
 def cached_run(
@@ -340,16 +352,9 @@ def cached_run(
     ``cache_only`` (:func:`flows.tasks.cached_result`): no Prefect server, no Dask cluster, nothing
     built (the report files are exported again).
     """
-    config, raw = resolve_setting(preset, config, store, raw_dir)
-    report_dir = os.path.join(out_dir, preset)
-    summary = cached_result(
-        lambda call: run_pipeline(config, store, raw, raw_dir is None, report_dir, 1, None, call=call)
-    )
-    if summary is None:
-        return None
-    summary = {"preset": preset, **summary}
-    write_summary(report_dir, summary)
-    return summary
+    run = resolve_setting(preset, config, store, raw_dir, out_dir)
+    summary = cached_result(lambda call: run_pipeline(run, 1, None, call))
+    return None if summary is None else publish_summary(run, summary)
 
 
 def reproduce_or_reuse(
@@ -369,11 +374,12 @@ def reproduce_or_reuse(
                      dask_address=dask_address)
 
 
-def write_summary(report_dir: str, summary: dict[str, object]) -> None:
-    """Write ``summary.json`` (every artifact version of the run) into the report folder."""
-    os.makedirs(report_dir, exist_ok=True)
-    tmp = os.path.join(report_dir, ".summary.json.tmp")
+def publish_summary(run: RunSetting, summary: dict[str, object]) -> dict[str, object]:
+    """The run's summary (its preset first), also written to ``summary.json`` in the report folder."""
+    summary = {"preset": run.preset, **summary}
+    os.makedirs(run.report_dir, exist_ok=True)
+    tmp = os.path.join(run.report_dir, ".summary.json.tmp")
     with open(tmp, "w") as f:
         json.dump(summary, f, indent=2)
-    os.replace(tmp, os.path.join(report_dir, "summary.json"))
-
+    os.replace(tmp, os.path.join(run.report_dir, "summary.json"))
+    return summary

@@ -15,7 +15,7 @@ from typing import Any
 from prefect import flow
 
 from flows import DEFAULT_PRESET, DEFAULT_REPORTS, PRODUCTION_ALIAS
-from flows.reproduce import ReproduceConfig, resolve_setting
+from flows.reproduce import ReproduceConfig, RunSetting, on_dask, resolve_setting
 from flows.tasks import (
     as_prefect_task,
     cached_result,
@@ -28,16 +28,19 @@ from flows.tasks import (
     split_task,
     train_task,
 )
-from stages.core.compute import dask_client
 from stages.core.config import DEFAULT_STORE
 from stages.simulate.stage import drive_count
 
+SUFFIX = "-retrain"
+"""A retraining's report folder is ``<out_dir>/<preset>-retrain``."""
+
 
 def retrain_pipeline(
-    config: ReproduceConfig, store: str, raw: str, add_drives: int, alias: str, report_dir: str, nproc: int,
-    address: str | None, call: Callable[..., Any] = as_prefect_task,
+    run: RunSetting, add_drives: int, alias: str, nproc: int, address: str | None,
+    call: Callable[..., Any] = as_prefect_task,
 ) -> dict[str, object]:
     """The stage calls of one retraining (``call(task, *args)`` runs each) -> the promotion decision."""
+    config, store, raw, report_dir = run.config, run.store, run.raw, run.report_dir
     sim = config.simulate_params()
     sim = sim.model_copy(update={"drives": drive_count(raw, sim.date, at_least=sim.drives, add=add_drives)})
     if add_drives or not os.path.isdir(raw):
@@ -74,13 +77,9 @@ def retrain(
     ``add_drives`` > 0 simulates that many more drives first; a missing raw folder is simulated from
     the preset; an existing one (real drives) is only read.
     """
-    config, raw = resolve_setting(preset, config, store, raw_dir)
-    report_dir = os.path.join(out_dir, f"{preset}-retrain")
-    with dask_client(dask_address) as client:
-        address = dask_address or client.scheduler.address
-        decision = retrain_pipeline(config, store, raw, add_drives, alias, report_dir, nproc, address)
-    write_decision(report_dir, decision)
-    return decision
+    run = resolve_setting(preset, config, store, raw_dir, out_dir, SUFFIX)
+    decision = on_dask(dask_address, lambda address: retrain_pipeline(run, add_drives, alias, nproc, address))
+    return publish_decision(run, decision)
 
 
 def retrain_or_reuse(
@@ -96,20 +95,18 @@ def retrain_or_reuse(
 ) -> dict[str, object]:
     """``retrain``, but when nothing needs to be built (no new drives, the model and its evaluations
     cached) decide at once, without Prefect or Dask."""
-    config, raw = resolve_setting(preset, config, store, raw_dir)
-    report_dir = os.path.join(out_dir, f"{preset}-retrain")
-    decision = cached_result(
-        lambda call: retrain_pipeline(config, store, raw, add_drives, alias, report_dir, 1, None, call)
-    )
+    run = resolve_setting(preset, config, store, raw_dir, out_dir, SUFFIX)
+    decision = cached_result(lambda call: retrain_pipeline(run, add_drives, alias, 1, None, call))
     if decision is None:
         return retrain(preset=preset, config=config, store=store, raw_dir=raw_dir, add_drives=add_drives,
                        alias=alias, out_dir=out_dir, nproc=nproc, dask_address=dask_address)
-    write_decision(report_dir, decision)
-    return decision
+    return publish_decision(run, decision)
 
 
-def write_decision(report_dir: str, decision: dict[str, object]) -> None:
-    """Write ``decision.json`` (what was compared and whether it was promoted) into the report folder."""
-    os.makedirs(report_dir, exist_ok=True)
-    with open(os.path.join(report_dir, "decision.json"), "w") as f:
+def publish_decision(run: RunSetting, decision: dict[str, object]) -> dict[str, object]:
+    """The decision, also written to ``decision.json`` (what was compared and whether it was promoted) in
+    the report folder."""
+    os.makedirs(run.report_dir, exist_ok=True)
+    with open(os.path.join(run.report_dir, "decision.json"), "w") as f:
         json.dump(decision, f, indent=2)
+    return decision

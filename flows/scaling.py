@@ -15,7 +15,7 @@ from typing import Any
 from prefect import flow
 
 from flows import DEFAULT_PRESET, DEFAULT_REPORTS
-from flows.reproduce import ReproduceConfig, resolve_setting
+from flows.reproduce import ReproduceConfig, RunSetting, on_dask, resolve_setting
 from flows.tasks import (
     as_prefect_task,
     baseline_task,
@@ -28,23 +28,28 @@ from flows.tasks import (
     subsets_task,
     train_task,
 )
-from stages.core.compute import dask_client
 from stages.core.config import DEFAULT_STORE
 from stages.simulate.stage import drive_count
 
+SUFFIX = "-scaling"
+"""The study's report folder is ``<out_dir>/<preset>-scaling``."""
+
 
 def scaling_pipeline(
-    config: ReproduceConfig, drives: tuple[int, ...], store: str, raw: str, simulate: bool, report_dir: str,
-    nproc: int, address: str | None, call: Callable[..., Any] = as_prefect_task,
+    run: RunSetting, drives: tuple[int, ...], nproc: int, address: str | None,
+    call: Callable[..., Any] = as_prefect_task,
 ) -> dict[str, object]:
-    """The stage calls of the study (``call(task, *args)`` runs each; ``simulate``: first make sure
-    ``raw`` holds the drives the largest size needs)."""
+    """The stage calls of the study on the training-set sizes ``drives`` (each once, smallest first;
+    ``call(task, *args)`` runs each; when ``run.simulated``, first make sure ``run.raw`` holds the drives
+    the largest size needs)."""
+    config, store, raw, report_dir = run.config, run.store, run.raw, run.report_dir
+    drives = tuple(sorted(set(drives)))
     sim = config.simulate_params()
     needed = max(sim.drives, config.test_sequences + max(drives))
     sim = sim.model_copy(update={"drives": drive_count(raw, sim.date, at_least=needed)})
     train_params = config.train_params()
     window = train_params.window
-    if simulate:
+    if run.simulated:
         call(simulate_task, sim, raw, address)
     dataset = call(ingest_task, store, raw, config.range_map, address)
     subsets, test_set = call(subsets_task, store, dataset, config.test_sequences, drives)
@@ -72,12 +77,8 @@ def scaling(
     dask_address: str | None = None,
 ) -> dict[str, object]:
     """Train on 2..n drives (SPFNet holds one of them out for validation), score on the fixed test drives."""
-    config, raw = resolve_setting(preset, config, store, raw_dir)
-    drives = tuple(sorted(set(drives)))
-    report_dir = os.path.join(out_dir, f"{preset}-scaling")
-    with dask_client(dask_address) as client:
-        address = dask_address or client.scheduler.address
-        return scaling_pipeline(config, drives, store, raw, raw_dir is None, report_dir, nproc, address)
+    run = resolve_setting(preset, config, store, raw_dir, out_dir, SUFFIX)
+    return on_dask(dask_address, lambda address: scaling_pipeline(run, drives, nproc, address))
 
 
 def scaling_or_reuse(
@@ -91,13 +92,10 @@ def scaling_or_reuse(
     dask_address: str | None = None,
 ) -> dict[str, object]:
     """``scaling``, but when every artifact of the study is cached return it at once, without Prefect or Dask."""
-    config, raw = resolve_setting(preset, config, store, raw_dir)
-    sizes = tuple(sorted(set(drives)))
-    report_dir = os.path.join(out_dir, f"{preset}-scaling")
-    cached = cached_result(
-        lambda call: scaling_pipeline(config, sizes, store, raw, raw_dir is None, report_dir, 1, None, call)
-    )
+    run = resolve_setting(preset, config, store, raw_dir, out_dir, SUFFIX)
+    cached = cached_result(lambda call: scaling_pipeline(run, drives, 1, None, call))
     if cached is not None:
         return cached
     return scaling(preset=preset, drives=drives, config=config, store=store, raw_dir=raw_dir, out_dir=out_dir,
                    nproc=nproc, dask_address=dask_address)
+
