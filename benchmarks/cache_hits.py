@@ -7,7 +7,7 @@ Two cases, each timed as a user runs it (a fresh `spf2` process, wall clock from
   (git archive, each with its own store), side by side.
 - `spf2 reproduce --preset tiny` (what the command calls, `flows.reproduce.reproduce_or_reuse`),
   rerun on a store that holds the whole run: versions resolved without Prefect or Dask, against the
-  Prefect flow itself (`flows.reproduce.reproduce`, what the command ran before: a Prefect server
+  Prefect flow itself (`flows.prefect_flows.reproduce`, what the command ran before: a Prefect server
   and a Dask cluster even when all is cached), on the same store. The first, full run is timed too.
   `--epochs 1` shortens that first run on a busy machine; a rerun is all cache hits either way.
 
@@ -41,7 +41,7 @@ CLI = "from flows.cli import app; app()"
 _TINY = "PRESETS['tiny'].model_copy(update={'epochs': int(sys.argv[3]) or None})"
 COMMAND = ("import sys; from flows.reproduce import PRESETS, reproduce_or_reuse; "
            f"reproduce_or_reuse(preset='tiny', config={_TINY}, store=sys.argv[1], out_dir=sys.argv[2])")
-FLOW = ("import sys; from flows.reproduce import PRESETS, reproduce; "
+FLOW = ("import sys; from flows.prefect_flows import reproduce; from flows.reproduce import PRESETS; "
         f"reproduce(preset='tiny', config={_TINY}, store=sys.argv[1], out_dir=sys.argv[2])")
 
 

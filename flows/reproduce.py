@@ -1,10 +1,12 @@
-"""The end-to-end Prefect flow: simulate -> ingest -> split -> train SPFNet -> forecast + baselines
+"""The end-to-end pipeline: simulate -> ingest -> split -> train SPFNet -> forecast + baselines
 -> scan metrics (Table 1); detections on real and forecast scans -> tracks -> forecast-then-detect
 (SPF2) and detect-then-forecast trajectories -> AADE/AFDE (Table 3), and the tracking evaluation.
 
 Only orchestration and the named end-to-end settings live here: which stage runs on which
-artifacts. The tasks (one stage entry point each) are in ``flows.tasks``; the stages cache by content, so a rerun with nothing changed does no work and a run
-after new drives arrive redoes only what those drives change.
+artifacts. The tasks (one stage entry point each) are in ``flows.tasks``, the Prefect flow that runs
+the pipeline (``reproduce``) in ``flows.prefect_flows``. The stages cache by content, so a rerun with
+nothing changed does no work (:func:`reproduce_or_reuse` then returns without importing Prefect or
+starting Dask) and a run after new drives arrive redoes only what those drives change.
 """
 
 from __future__ import annotations
@@ -12,9 +14,8 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Callable
-from typing import Annotated, Any, NamedTuple, TypeVar
+from typing import Annotated, Any, NamedTuple
 
-from prefect import flow
 from pydantic import AfterValidator, field_validator
 
 from flows import DEFAULT_PRESET, DEFAULT_REPORTS
@@ -39,7 +40,6 @@ from flows.tasks import (
     train_task,
 )
 from stages.baselines.methods import FORECASTERS, LABELS
-from stages.core.compute import dask_client
 from stages.core.config import DEFAULT_STORE, StageParams, pick_preset
 from stages.detect.config import FinetuneParams
 from stages.detect.presets import get_preset as detector_preset
@@ -53,8 +53,6 @@ from stages.simulate.stage import raw_drives_dir
 from stages.spfnet.config import TrainParams
 from stages.spfnet.presets import get_preset as train_preset
 from stages.trajectories.train import TrainForecasterParams
-
-T = TypeVar("T")
 
 
 def known_preset(resolve: Callable[[str], object]) -> AfterValidator:
@@ -224,16 +222,10 @@ def resolve_setting(
     return RunSetting(preset, config, store, raw, raw_dir is None, os.path.join(out_dir, preset + suffix))
 
 
-def on_dask(dask_address: str | None, pipeline: Callable[[str], T]) -> T:
-    """``pipeline(address)`` on the Dask scheduler at ``dask_address``, or on a LocalCluster started for it."""
-    with dask_client(dask_address) as client:
-        return pipeline(dask_address or client.scheduler.address)
-
-
 def run_pipeline(
     run: RunSetting, nproc: int, address: str | None, call: Callable[..., Any] = as_prefect_task
 ) -> dict[str, object]:
-    """The stage calls of the flow, all data-parallel ones on the Dask scheduler at ``address``.
+    """The stage calls of the reproduce flow, all data-parallel ones on the Dask scheduler at ``address``.
 
     When ``run.simulated``, first make sure ``run.raw`` holds the preset's simulated drives.
     ``call(task, *args)`` runs each task (a Prefect task run, or its plain body).
@@ -318,27 +310,6 @@ def run_pipeline(
     }
 
 
-@flow(name="spf2-reproduce", log_prints=True)
-def reproduce(
-    preset: str = DEFAULT_PRESET,
-    config: ReproduceConfig | None = None,
-    store: str = DEFAULT_STORE,
-    raw_dir: str | None = None,
-    out_dir: str = DEFAULT_REPORTS,
-    nproc: int = 1,
-    dask_address: str | None = None,
-) -> dict[str, object]:
-    """Run the whole pipeline of ``preset`` (or of ``config`` when given, named ``preset``).
-
-    Without ``raw_dir`` the preset's drives are simulated into ``<store>/_raw/<simulate preset>``;
-    with it, the KITTI raw drives there (real or simulated) are used as they are.
-
-    Returns the artifact versions of every stage and the report folder.
-    """
-    run = resolve_setting(preset, config, store, raw_dir, out_dir)
-    return publish_summary(run, on_dask(dask_address, lambda address: run_pipeline(run, nproc, address)))
-
-
 def cached_run(
     preset: str = DEFAULT_PRESET,
     config: ReproduceConfig | None = None,
@@ -346,7 +317,7 @@ def cached_run(
     raw_dir: str | None = None,
     out_dir: str = DEFAULT_REPORTS,
 ) -> dict[str, object] | None:
-    """The summary of ``reproduce`` when every artifact of the run is already in the store, else None.
+    """The summary of the ``reproduce`` flow when every artifact of the run is already in the store, else None.
 
     Resolves each stage's version with the stage bodies called as plain functions under
     ``cache_only`` (:func:`flows.tasks.cached_result`): no Prefect server, no Dask cluster, nothing
@@ -366,10 +337,13 @@ def reproduce_or_reuse(
     nproc: int = 1,
     dask_address: str | None = None,
 ) -> dict[str, object]:
-    """``reproduce``, but when everything is cached return at once without Prefect or Dask."""
+    """The ``reproduce`` flow (flows.prefect_flows), but when everything is cached return at once without
+    Prefect or Dask."""
     cached = cached_run(preset=preset, config=config, store=store, raw_dir=raw_dir, out_dir=out_dir)
     if cached is not None:
         return cached
+    from flows.prefect_flows import reproduce
+
     return reproduce(preset=preset, config=config, store=store, raw_dir=raw_dir, out_dir=out_dir, nproc=nproc,
                      dask_address=dask_address)
 

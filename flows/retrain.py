@@ -2,7 +2,8 @@
 (alias ``production``) only when it beats the current one on the same held-out drives.
 
 Run it once (``spf2 retrain``) or on a schedule (``spf2 retrain --cron "0 3 * * *"`` serves the flow
-with Prefect). Ingest and training are cached by content: with no new drives a run does no work.
+``flows.prefect_flows.retrain`` with Prefect). Ingest and training are cached by content: with no new
+drives a run does no work, and :func:`retrain_or_reuse` decides without Prefect or Dask.
 """
 
 from __future__ import annotations
@@ -12,10 +13,8 @@ import os
 from collections.abc import Callable
 from typing import Any
 
-from prefect import flow
-
 from flows import DEFAULT_PRESET, DEFAULT_REPORTS, PRODUCTION_ALIAS
-from flows.reproduce import ReproduceConfig, RunSetting, on_dask, resolve_setting
+from flows.reproduce import ReproduceConfig, RunSetting, resolve_setting
 from flows.tasks import (
     as_prefect_task,
     cached_result,
@@ -60,28 +59,6 @@ def retrain_pipeline(
     return {"dataset": dataset, "test_dataset": test_set, **decision}
 
 
-@flow(name="spf2-retrain", log_prints=True)
-def retrain(
-    preset: str = DEFAULT_PRESET,
-    config: ReproduceConfig | None = None,
-    store: str = DEFAULT_STORE,
-    raw_dir: str | None = None,
-    add_drives: int = 0,
-    alias: str = PRODUCTION_ALIAS,
-    out_dir: str = DEFAULT_REPORTS,
-    nproc: int = 1,
-    dask_address: str | None = None,
-) -> dict[str, object]:
-    """Ingest new drives, retrain, maybe promote.
-
-    ``add_drives`` > 0 simulates that many more drives first; a missing raw folder is simulated from
-    the preset; an existing one (real drives) is only read.
-    """
-    run = resolve_setting(preset, config, store, raw_dir, out_dir, SUFFIX)
-    decision = on_dask(dask_address, lambda address: retrain_pipeline(run, add_drives, alias, nproc, address))
-    return publish_decision(run, decision)
-
-
 def retrain_or_reuse(
     preset: str = DEFAULT_PRESET,
     config: ReproduceConfig | None = None,
@@ -93,11 +70,13 @@ def retrain_or_reuse(
     nproc: int = 1,
     dask_address: str | None = None,
 ) -> dict[str, object]:
-    """``retrain``, but when nothing needs to be built (no new drives, the model and its evaluations
+    """The ``retrain`` flow (flows.prefect_flows), but when nothing needs to be built (no new drives, the model and its evaluations
     cached) decide at once, without Prefect or Dask."""
     run = resolve_setting(preset, config, store, raw_dir, out_dir, SUFFIX)
     decision = cached_result(lambda call: retrain_pipeline(run, add_drives, alias, 1, None, call))
     if decision is None:
+        from flows.prefect_flows import retrain
+
         return retrain(preset=preset, config=config, store=store, raw_dir=raw_dir, add_drives=add_drives,
                        alias=alias, out_dir=out_dir, nproc=nproc, dask_address=dask_address)
     return publish_decision(run, decision)

@@ -3,7 +3,8 @@
 Trains SPFNet on the first n training drives for each n, scores every model (and the Identity
 baseline) on the same held-out drives, and publishes CD/EMD over n. Every stage is cached, so
 extending the study with a larger n (after ``spf2 simulate --drives K`` or new real drives) only
-trains the new model.
+trains the new model. The Prefect flow is ``flows.prefect_flows.scaling``; :func:`scaling_or_reuse`
+returns a study that is all cached without Prefect or Dask.
 """
 
 from __future__ import annotations
@@ -12,10 +13,8 @@ import os
 from collections.abc import Callable
 from typing import Any
 
-from prefect import flow
-
 from flows import DEFAULT_PRESET, DEFAULT_REPORTS
-from flows.reproduce import ReproduceConfig, RunSetting, on_dask, resolve_setting
+from flows.reproduce import ReproduceConfig, RunSetting, resolve_setting
 from flows.tasks import (
     as_prefect_task,
     baseline_task,
@@ -65,22 +64,6 @@ def scaling_pipeline(
             "report": report, "report_dir": report_dir}
 
 
-@flow(name="spf2-scaling", log_prints=True)
-def scaling(
-    preset: str = DEFAULT_PRESET,
-    drives: tuple[int, ...] = (2, 3),
-    config: ReproduceConfig | None = None,
-    store: str = DEFAULT_STORE,
-    raw_dir: str | None = None,
-    out_dir: str = DEFAULT_REPORTS,
-    nproc: int = 1,
-    dask_address: str | None = None,
-) -> dict[str, object]:
-    """Train on 2..n drives (SPFNet holds one of them out for validation), score on the fixed test drives."""
-    run = resolve_setting(preset, config, store, raw_dir, out_dir, SUFFIX)
-    return on_dask(dask_address, lambda address: scaling_pipeline(run, drives, nproc, address))
-
-
 def scaling_or_reuse(
     preset: str = DEFAULT_PRESET,
     drives: tuple[int, ...] = (2, 3),
@@ -91,11 +74,13 @@ def scaling_or_reuse(
     nproc: int = 1,
     dask_address: str | None = None,
 ) -> dict[str, object]:
-    """``scaling``, but when every artifact of the study is cached return it at once, without Prefect or Dask."""
+    """The ``scaling`` flow (flows.prefect_flows), but when every artifact of the study is cached return it at once, without Prefect or Dask."""
     run = resolve_setting(preset, config, store, raw_dir, out_dir, SUFFIX)
     cached = cached_result(lambda call: scaling_pipeline(run, drives, 1, None, call))
     if cached is not None:
         return cached
+    from flows.prefect_flows import scaling
+
     return scaling(preset=preset, drives=drives, config=config, store=store, raw_dir=raw_dir, out_dir=out_dir,
                    nproc=nproc, dask_address=dask_address)
 

@@ -1,20 +1,20 @@
-"""The task library of the flows: one Prefect task per stage entry point, and the two ways to call one.
+"""The task library of the flows: one task per stage entry point, and the two ways to call one.
 
-Each task body opens the store at ``store_uri``, calls one stage entry point (or two, where a
-pipeline step is two stages on one artifact) and returns the version of the artifact it made or
-found. A flow runs a task as a Prefect task run (:func:`as_prefect_task`) or, to resolve versions
-without Prefect or Dask under ``cache_only``, as its plain body (:func:`as_function`,
-:func:`cached_result`).
+Each task opens the store at ``store_uri``, calls one stage entry point (or two, where a pipeline
+step is two stages on one artifact) and returns the version of the artifact it made or found. A flow
+runs a task as a Prefect task run (:func:`as_prefect_task`) or, to resolve versions without Prefect
+or Dask under ``cache_only``, as a plain function (:func:`as_function`, :func:`cached_result`).
+
+The tasks are plain functions, made Prefect tasks on first use, and each imports its stage where it
+runs: a rerun that finds everything cached never imports Prefect, nor the stages it does not call.
 """
 
 from __future__ import annotations
 
+import functools
 import logging
 from collections.abc import Callable
-from typing import Any, TypeVar
-
-from prefect import Task, task
-from prefect.cache_policies import NO_CACHE
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from stages.baselines.stage import BaselineParams, run_baseline
 from stages.core.errors import ArtifactError
@@ -48,18 +48,30 @@ from stages.track.stage import TrackParams, run_track
 from stages.trajectories.stage import TrajectoryForecastParams, run_forecast_tracks
 from stages.trajectories.train import TrainForecasterParams, run_train_trajectory_forecaster
 
+if TYPE_CHECKING:
+    from prefect import Task
+
 log = logging.getLogger(__name__)
 T = TypeVar("T")
 
 
-def as_prefect_task(task: Task, *args: Any) -> Any:
+def as_prefect_task(task: Callable[..., T], *args: Any) -> T:
     """Run ``task`` as a Prefect task run (inside a flow)."""
+    return prefect_task(task)(*args)
+
+
+def as_function(task: Callable[..., T], *args: Any) -> T:
+    """Run ``task`` as a plain function: no Prefect API, no server."""
     return task(*args)
 
 
-def as_function(task: Task, *args: Any) -> Any:
-    """Run the body of ``task`` as a plain function: no Prefect API, no server."""
-    return task.fn(*args)
+@functools.cache
+def prefect_task(task: Callable[..., T]) -> Task[..., T]:
+    """The Prefect task of ``task`` (named after it, Prefect's own caching off: the stages cache), made once."""
+    from prefect import task as prefect_task_of
+    from prefect.cache_policies import NO_CACHE
+
+    return prefect_task_of(task, cache_policy=NO_CACHE)
 
 
 def cached_result(pipeline: Callable[[Callable[..., Any]], T]) -> T | None:
@@ -80,28 +92,24 @@ def cached_result(pipeline: Callable[[Callable[..., Any]], T]) -> T | None:
 # data: simulate, ingest, split
 
 
-@task(cache_policy=NO_CACHE)
 def simulate_task(params: SimulateParams, raw_dir: str, dask_address: str | None) -> str:
     """Write the simulated drives (existing drives are left as they are)."""
     run_simulate(params, raw_dir, dask_address)
     return raw_dir
 
 
-@task(cache_policy=NO_CACHE)
 def ingest_task(store_uri: str, raw_dir: str, range_map: str, dask_address: str | None) -> str:
     """The dataset of the KITTI raw drives in ``raw_dir``, projected with range-map preset ``range_map``."""
     params = IngestParams(source="kitti-raw", path=raw_dir, preset=range_map, dask_address=dask_address)
     return run_ingest(ArtifactStore(store_uri), params).version
 
 
-@task(cache_policy=NO_CACHE)
 def split_task(store_uri: str, dataset: str, test_sequences: int) -> tuple[str, str]:
     """(train, test) dataset versions: the first ``test_sequences`` drives by name are the test set."""
     (train,), test = run_split(ArtifactStore(store_uri), dataset, test_sequences)
     return train.version, test.version
 
 
-@task(cache_policy=NO_CACHE)
 def subsets_task(store_uri: str, dataset: str, test_sequences: int, drives: tuple[int, ...]) -> tuple[list[str], str]:
     """([train subset version per n], test version): the first n training drives for each n."""
     trains, test = run_split(ArtifactStore(store_uri), dataset, test_sequences, drives)
@@ -111,20 +119,17 @@ def subsets_task(store_uri: str, dataset: str, test_sequences: int, drives: tupl
 # scan forecasting: SPFNet and the baselines
 
 
-@task(cache_policy=NO_CACHE)
 def train_task(store_uri: str, params: TrainParams, dataset: str, nproc: int) -> str:
     """SPFNet trained on a dataset (torchrun with ``nproc`` processes)."""
     return run_train(ArtifactStore(store_uri), params, dataset, nproc=nproc).version
 
 
-@task(cache_policy=NO_CACHE)
 def forecast_task(store_uri: str, model: str, dataset: str, dask_address: str | None, label: str | None = None) -> str:
     """SPFNet's forecasts of every window of a dataset."""
     params = ScanForecastParams(dask_address=dask_address, label=label)
     return run_forecast(ArtifactStore(store_uri), params, model, dataset).version
 
 
-@task(cache_policy=NO_CACHE)
 def baseline_task(store_uri: str, method: str, past: int, future: int, dataset: str, dask_address: str | None) -> str:
     """A baseline's forecasts of every window of a dataset."""
     params = BaselineParams(method=method, past=past, future=future, dask_address=dask_address)
@@ -134,38 +139,32 @@ def baseline_task(store_uri: str, method: str, past: int, future: int, dataset: 
 # detection, ego motion, tracking and trajectories
 
 
-@task(cache_policy=NO_CACHE)
 def detect_task(store_uri: str, detector: str, scans: str, address: str | None) -> str:
     """Detections of a detector on a dataset's real scans or on a forecasts artifact."""
     return run_detect(ArtifactStore(store_uri), DetectParams(dask_address=address), detector, scans).version
 
 
-@task(cache_policy=NO_CACHE)
 def train_detector_task(store_uri: str, params: TrainDetectorParams, dataset: str, nproc: int) -> str:
     """The learned detector trained on a dataset's real scans and true boxes."""
     return run_train_detector(ArtifactStore(store_uri), params, dataset, nproc).version
 
 
-@task(cache_policy=NO_CACHE)
 def finetune_detector_task(store_uri: str, params: FinetuneParams, detector: str, forecasts: str, nproc: int) -> str:
     """The learned detector fine-tuned on forecast scans of its training drives and their true boxes."""
     return run_finetune_detector(ArtifactStore(store_uri), params, detector, forecasts, nproc).version
 
 
-@task(cache_policy=NO_CACHE)
 def ego_task(store_uri: str, past: int, future: int, dataset: str, forecasts: str | None, address: str | None) -> str:
     """Ego motions of the forecast frames of a forecasts artifact (None: of the true future scans)."""
     params = EgoParams(past=past, future=future, dask_address=address)
     return run_estimate_ego(ArtifactStore(store_uri), params, dataset, forecasts).version
 
 
-@task(cache_policy=NO_CACHE)
 def track_task(store_uri: str, params: TrackParams, dataset: str, detections: str | None) -> str:
     """Past tracks (and whole-sequence tracks) of a detections artifact, or of GT boxes (oracle)."""
     return run_track(ArtifactStore(store_uri), params, dataset, detections).version
 
 
-@task(cache_policy=NO_CACHE)
 def tracked_trajectories_task(
     store_uri: str, params: TrackParams, dataset: str, detections: str, forecast_detections: str | None,
     ego: str | None,
@@ -176,13 +175,11 @@ def tracked_trajectories_task(
     return run_forecast_tracks(store, TrajectoryForecastParams(forecaster="tracked"), tracks.version).version
 
 
-@task(cache_policy=NO_CACHE)
 def forecast_tracks_task(store_uri: str, params: TrajectoryForecastParams, tracks: str, model: str | None) -> str:
     """Detect-then-forecast: trajectories of the tracks alive at each origin."""
     return run_forecast_tracks(ArtifactStore(store_uri), params, tracks, model).version
 
 
-@task(cache_policy=NO_CACHE)
 def train_forecaster_task(store_uri: str, params: TrainForecasterParams, dataset: str) -> str:
     """An LSTM trajectory forecaster trained on a dataset's ground-truth tracks."""
     return run_train_trajectory_forecaster(ArtifactStore(store_uri), params, dataset).version
@@ -191,13 +188,11 @@ def train_forecaster_task(store_uri: str, params: TrainForecasterParams, dataset
 # evaluation and reports
 
 
-@task(cache_policy=NO_CACHE)
 def evaluate_scans_task(store_uri: str, forecasts: list[str], params: ScanEvalParams) -> str:
     """CD / EMD of forecasts artifacts; the report files are copied to ``params.out_dir``."""
     return run_evaluate_scans(ArtifactStore(store_uri), params, forecasts).version
 
 
-@task(cache_policy=NO_CACHE)
 def evaluate_trajectories_task(store_uri: str, predictions: dict[str, str], out_dir: str) -> str:
     """AADE/AFDE of every method on their one ground truth; the JSON report and the ADE-over-recall plot
     are copied to ``out_dir``."""
@@ -208,19 +203,16 @@ def evaluate_trajectories_task(store_uri: str, predictions: dict[str, str], out_
     return report.version
 
 
-@task(cache_policy=NO_CACHE)
 def evaluate_detections_task(store_uri: str, params: DetectionEvalParams, detections: dict[str, str]) -> str:
     """AP|R40 of detections artifacts (label -> version) over the area of ``params``."""
     return run_evaluate_detections(ArtifactStore(store_uri), params, detections).version
 
 
-@task(cache_policy=NO_CACHE)
 def evaluate_tracking_task(store_uri: str, params: TrackingEvalParams, dataset: str, tracks: dict[str, str]) -> str:
     """CLEAR-MOT and sAMOTA / AMOTA / AMOTP of whole-sequence tracks on the dataset's boxes."""
     return run_evaluate_tracking(ArtifactStore(store_uri), params, dataset, tracks).version
 
 
-@task(cache_policy=NO_CACHE)
 def summary_report_task(
     store_uri: str, params: SummaryParams, scans: str, trajectories: str, tracking: str, detection: str,
     out_dir: str, models: tuple[str, ...] = (),
@@ -234,7 +226,6 @@ def summary_report_task(
     return report.version
 
 
-@task(cache_policy=NO_CACHE)
 def scaling_report_task(store_uri: str, drives: tuple[int, ...], evaluations: list[str], out_dir: str) -> str:
     """CD/EMD over training drives; the report files are copied to ``out_dir``."""
     report = run_evaluate_scaling(ArtifactStore(store_uri), ScalingReportParams(drives=drives), evaluations)
@@ -245,7 +236,6 @@ def scaling_report_task(store_uri: str, drives: tuple[int, ...], evaluations: li
 # promotion of a retrained model
 
 
-@task(cache_policy=NO_CACHE)
 def current_model_task(store_uri: str, alias: str) -> str | None:
     """The model version ``alias`` points at, or None before the first promotion."""
     try:
@@ -254,7 +244,6 @@ def current_model_task(store_uri: str, alias: str) -> str | None:
         return None
 
 
-@task(cache_policy=NO_CACHE)
 def promote_task(store_uri: str, alias: str, candidate: str, candidate_eval: str, current: str | None,
                  current_eval: str | None) -> dict[str, object]:
     """Move ``alias`` to ``candidate`` when there is no current model or the candidate's CD is lower."""

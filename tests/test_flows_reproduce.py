@@ -7,7 +7,8 @@ import json
 import pytest
 from flow_config import SMALL
 
-from flows.reproduce import PRESETS, cached_run, reproduce
+from flows.prefect_flows import reproduce
+from flows.reproduce import PRESETS, cached_run
 from stages.core.errors import InputError
 from stages.core.store import ArtifactStore
 from stages.simulate.stage import raw_drives_dir

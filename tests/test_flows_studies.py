@@ -8,8 +8,9 @@ from pathlib import Path
 import pytest
 from flow_config import SMALL
 
-from flows.retrain import retrain, retrain_or_reuse
-from flows.scaling import scaling, scaling_or_reuse
+from flows.prefect_flows import retrain, scaling
+from flows.retrain import retrain_or_reuse
+from flows.scaling import scaling_or_reuse
 from stages.core.store import ArtifactStore
 
 
@@ -64,8 +65,8 @@ def test_cached_reruns_need_no_prefect_and_no_dask(studies, monkeypatch):
         return fail
 
     monkeypatch.setattr("dask.distributed.LocalCluster", refused("a Dask cluster"))
-    monkeypatch.setattr("flows.scaling.scaling", refused("the scaling flow"))
-    monkeypatch.setattr("flows.retrain.retrain", refused("the retrain flow"))
+    monkeypatch.setattr("flows.prefect_flows.scaling", refused("the scaling flow"))
+    monkeypatch.setattr("flows.prefect_flows.retrain", refused("the retrain flow"))
     store = ArtifactStore(store_uri)
     before = {(a.version, a.manifest.created) for a in store.ls()}
     assert scaling_or_reuse(preset="small", config=SMALL, drives=(3, 2), store=store_uri, out_dir=out) == study

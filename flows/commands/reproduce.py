@@ -73,7 +73,7 @@ def register(app: typer.Typer) -> None:
         dask_address: str = DASK_ADDRESS,
     ) -> None:
         """Ingest new drives, retrain SPFNet, promote it if it beats the current model; prints the decision."""
-        from flows.retrain import retrain as retrain_flow
+        from flows.prefect_flows import retrain as retrain_flow
         from flows.retrain import retrain_or_reuse
 
         parameters = {"preset": preset, "store": store, "raw_dir": raw_dir, "add_drives": add_drives,
