@@ -23,6 +23,7 @@ import sys
 import tempfile
 import time
 from collections import defaultdict
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -45,16 +46,16 @@ def tree_cpu_seconds() -> float:
 
 
 class StageClock:
-    """A `call(task, *args)` for run_pipeline that runs each task body and records its cost."""
+    """A `call(task, *args)` for run_pipeline that runs each task (a plain function) and records its cost."""
 
     def __init__(self) -> None:
         self.calls: list[dict[str, Any]] = []
 
-    def __call__(self, task: Any, *args: Any) -> Any:
+    def __call__(self, task: Callable[..., Any], *args: Any) -> Any:
         wall, cpu = time.perf_counter(), tree_cpu_seconds()
-        result = task.fn(*args)
+        result = task(*args)
         self.calls.append({
-            "task": task.name,
+            "task": task.__name__,
             "seconds": round(time.perf_counter() - wall, 2),
             "cpu_seconds": round(tree_cpu_seconds() - cpu, 2),
         })

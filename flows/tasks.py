@@ -5,8 +5,8 @@ step is two stages on one artifact) and returns the version of the artifact it m
 runs a task as a Prefect task run (:func:`as_prefect_task`) or, to resolve versions without Prefect
 or Dask under ``cache_only``, as a plain function (:func:`as_function`, :func:`cached_result`).
 
-The tasks are plain functions, made Prefect tasks on first use, and each imports its stage where it
-runs: a rerun that finds everything cached never imports Prefect, nor the stages it does not call.
+The tasks are plain functions, made Prefect tasks only when a flow runs them (:func:`prefect_task`):
+a rerun that finds everything cached never imports Prefect.
 """
 
 from __future__ import annotations
