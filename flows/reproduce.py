@@ -187,9 +187,11 @@ PRESETS: dict[str, ReproduceConfig] = {
     "tiny-clustering": TINY_CLUSTERING,
     # bench: the 1 s horizon (M = N = 10 at 10 Hz) on 24 tiny-sensor drives (4 test, 20 for training of which
     # SPFNet holds 20% out for validation: 16 training drives), both decoders at the same budget
-    # (stages.spfnet.presets.BENCH_OPTIM), Table 1 against all five baselines; clustering detector.
+    # (stages.spfnet.presets.BENCH_OPTIM), Table 1 against all five baselines; clustering detector. The
+    # residual decoder comes first, so it feeds SPF2's trajectory rows: at this budget the paper's absolute
+    # decoder is still far above Identity (CD 8.27 against 0.72 on the test drives, main 9aa7f86, seed 0).
     "bench": variant(
-        TINY_CLUSTERING, drives=24, train="bench-absolute", extra_train=("bench-residual",), test_sequences=4,
+        TINY_CLUSTERING, drives=24, train="bench-residual", extra_train=("bench-absolute",), test_sequences=4,
         horizons=(1.0,),
     ),
     "kitti-1s": KITTI_1S,

@@ -13,8 +13,8 @@ from stages.spfnet.presets import BENCH_OPTIM, get_preset
 def test_bench_trains_both_decoders_on_16_drives_at_the_1s_horizon():
     bench = PRESETS["bench"]
     simulate = bench.simulate_params()
-    absolute, residual = bench.all_train_params()
-    assert (absolute.model.output, residual.model.output) == ("absolute", "residual")
+    residual, absolute = bench.all_train_params()  # the first feeds SPF2's trajectory rows
+    assert (residual.model.output, absolute.model.output) == ("residual", "absolute")
     assert absolute.optim == residual.optim == BENCH_OPTIM  # the same budget for both
     assert BENCH_OPTIM.lr_schedule == "constant"
     for params in (absolute, residual):
