@@ -91,6 +91,7 @@ def test_train_detector_publishes_a_model_and_is_a_cache_hit(store: ArtifactStor
     assert set(detector.files) >= {"model.pt", "config.json", "curve.csv", "metrics.json"}
     metrics = detector.read_json("metrics.json")
     assert metrics["train_scans"] == 12 and metrics["val_scans"] == 6 and metrics["steps"] == 6
+    assert metrics["torch_threads"] == 1
     assert len(metrics["val_sequences"]) == 1 and detector.meta["metrics"]["val_loss"] == metrics["val_loss"]
     assert detector.meta["scans"] == "real" and detector.meta["parent"] is None
     assert np.isfinite(metrics["val_loss"])

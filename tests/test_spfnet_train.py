@@ -72,6 +72,7 @@ def test_train_publishes_model_artifact_and_second_run_is_cache_hit(
     assert set(model.files) >= {"model.pt", "config.json", "curve.csv", "curve.png", "metrics.json"}
     metrics = model.read_json("metrics.json")
     assert len(metrics["val_cd_per_step"]) == 2 and metrics["identity_val_cd"] > 0
+    assert metrics["torch_threads"] == 1  # recorded: torch's float results depend on its thread count
     meta = model.read_meta(ModelMeta)
     assert meta.val_cd == metrics["val_cd"] and model.inputs == [dataset]
     assert meta.range_spec == MICRO_SPEC and (meta.past, meta.future, meta.kind) == (2, 2, "range")
