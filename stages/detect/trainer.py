@@ -179,10 +179,7 @@ class DetectorRun(ResumableRun):
             "train_scans": len(self.train_set), "val_scans": len(self.val_set),
             "train_sequences": sorted({s.sequence for s in self.train_set.scans}),
             "val_sequences": sorted({s.sequence for s in self.val_set.scans}),
-            "steps": self.global_step, "epochs": self.epoch, "processes": self.ctx.world,
-            "device": self.ctx.device.type,
-            "torch_threads": torch.get_num_threads(),  # torch's float results depend on its thread count
-            "amp": str(self.amp_dtype).replace("torch.", "") if self.amp_dtype else "off",
+            "steps": self.global_step, "epochs": self.epoch, **self.run_facts(),
         }
         with open(os.path.join(folder, "metrics.json.tmp"), "w") as f:
             json.dump(metrics, f, indent=2)

@@ -224,9 +224,7 @@ class TrainingRun(ResumableRun):
             f.write(curve_png(self.curve, metrics["identity_val_cd"]))
         metrics |= {
             "train_windows": len(self.train_set), "steps": self.global_step, "epochs": self.epoch,
-            "processes": self.ctx.world, "device": self.ctx.device.type,
-            "torch_threads": torch.get_num_threads(),  # torch's float results depend on its thread count
-            "amp": str(self.amp_dtype).replace("torch.", "") if self.amp_dtype else "off",
+            **self.run_facts(),
             "chamfer": "mean over predicted points + mean over true points of squared NN distance (m^2), "
                        "truth = raw future scan",
         }

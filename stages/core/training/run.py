@@ -56,7 +56,7 @@ def wrap_for_processes(model: nn.Module, ctx: ProcessContext) -> nn.Module:
 class ResumableRun:
     """Position, curve and checkpoint logic of one (possibly distributed) training run.
 
-    Subclasses set in `__init__`: ctx, workdir, model, optimizer, scheduler, scaler, sampler
+    Subclasses set in `__init__`: ctx, workdir, model, optimizer, scheduler, scaler, amp_dtype, sampler
     (EpochSampler), epochs, checkpoint_every, and call `init_position(num_logged)` where
     num_logged is the length of what `step` returns.
     """
@@ -67,6 +67,7 @@ class ResumableRun:
     optimizer: torch.optim.Optimizer
     scheduler: Any
     scaler: torch.amp.GradScaler
+    amp_dtype: torch.dtype | None
     sampler: EpochSampler
     epochs: int
     checkpoint_every: int
@@ -76,6 +77,14 @@ class ResumableRun:
         self.epoch, self.step_in_epoch, self.global_step = 0, 0, 0
         self.curve: list[dict[str, float]] = []
         self.epoch_sums = np.zeros(num_logged + 1)
+
+    def run_facts(self) -> dict[str, Any]:
+        """How this run computed, for its metrics.json: process count, device, torch threads (torch's float
+        results depend on the thread count, so a model reproduces at the same count) and autocast dtype."""
+        return {
+            "processes": self.ctx.world, "device": self.ctx.device.type, "torch_threads": torch.get_num_threads(),
+            "amp": str(self.amp_dtype).replace("torch.", "") if self.amp_dtype else "off",
+        }
 
     @property
     def core(self) -> nn.Module:
