@@ -35,3 +35,18 @@ def test_the_dask_settings_are_not_part_of_the_version():
     there = Squares(dask_address="tcp://scheduler:8786", workers=8)
     assert canonical_params(here) == canonical_params(there) == {"power": 2}
     assert (here.workers, here.processes, there.dask_address) == (1, False, "tcp://scheduler:8786")
+
+
+def _malloc_env() -> dict[str, str | None]:
+    import os
+
+    return {name: os.environ.get(name) for name in ("MALLOC_TRIM_THRESHOLD_", "OMP_NUM_THREADS")}
+
+
+def test_local_worker_processes_keep_glibc_malloc_defaults_and_one_openmp_thread():
+    """Dask's MALLOC_TRIM_THRESHOLD_ makes every large array a fresh mmap (a 40-frame ingest 25% slower)."""
+    from stages.core.compute import dask_client
+
+    with dask_client(n_workers=1) as client:
+        (env,) = client.run(_malloc_env).values()
+    assert env == {"MALLOC_TRIM_THRESHOLD_": None, "OMP_NUM_THREADS": "1"}

@@ -17,6 +17,15 @@ if TYPE_CHECKING:
     from dask.distributed import Client
 
 log = logging.getLogger(__name__)
+
+KEEP_GLIBC_MALLOC_DEFAULTS = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
+"""Dask config that spawns LocalCluster workers without Dask's ``MALLOC_TRIM_THRESHOLD_=65536``.
+
+Setting that variable turns off glibc's dynamic mmap threshold, so every array over 128 KiB is a
+fresh mmap whose pages the kernel faults in and zeroes again: a 40-frame HDL-64 ingest task took
+1.64-1.72 s with it and 1.21-1.39 s without (one process, same work). Dask sets it to hand memory
+back in long-lived workers; ours live for one stage.
+"""
 ItemT = TypeVar("ItemT")
 ResultT = TypeVar("ResultT")
 
@@ -35,8 +44,10 @@ def dask_client(address: str | None = None, n_workers: int | None = None, proces
         with Client(address) as client:
             yield client
         return
+    import dask
+
     workers = n_workers or max(1, os.cpu_count() or 1)
-    with LocalCluster(
+    with dask.config.set(KEEP_GLIBC_MALLOC_DEFAULTS), LocalCluster(
         n_workers=workers, threads_per_worker=1, processes=processes, dashboard_address=":0"
     ) as cluster, Client(cluster) as client:
         log.info("started a local Dask cluster with %d workers", workers)
