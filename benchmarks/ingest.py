@@ -4,14 +4,17 @@ Simulates D drives once (KITTI raw layout; default the HDL-64E `kitti-like` simu
 ingests them into a fresh store per run, so every run does the full work (no cache hits): this
 checkout with 1 and 2 workers, and the code of `--baseline-commit` (default: main before the ingest
 work) with 1 and 2 workers, each in its own process, alternating. Worker start-up (imports, loading
-the cached numba kernels) is inside the timed run, as in a real ingest. Reports frames/s, the
+the cached numba kernels, about 1 s per worker) is inside the timed run, as in a real ingest, so
+short drives understate what 2 workers give: ``--frames 40`` (the default) is shorter than the real
+108-frame drive of the fixtures, ``--frames 200`` is below KITTI raw's mean (about 40k frames over
+about 150 drives). Reports frames/s, the
 2-worker speed-up, the speed-ups over the baseline and the machine load; with `--rounds` > 1 the
 cases alternate that many times and the best time of each counts. Each round also measures the CPU
 time per frame of one process ingesting the sequences without Dask (before and after), which other
 jobs on the machine barely change.
 
 Usage: python benchmarks/ingest.py [--simulate kitti-like] [--preset paper-120x1024] [--drives 4] [--frames 40] [--rounds 1]
-Writes JSON to stdout and to benchmarks/results/ingest.json.
+Writes JSON to stdout and to benchmarks/results/ingest.json (ingest-<drives>x<frames>.json unless 4 x 40).
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import sys
 import tempfile
 import time
@@ -30,7 +34,7 @@ os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
 from _baseline import REPO, baseline_tree, run_case_in
 
-RESULTS = Path(__file__).resolve().parent / "results" / "ingest.json"
+RESULTS = Path(__file__).resolve().parent / "results"
 BEFORE_INGEST = "6b672f896fc87113c6906f916db7bcf01f3743fe"
 """main before the ingest work (dictionary encoding of every column, object strings for names)."""
 
@@ -54,6 +58,7 @@ def cpu_seconds_per_frame(raw: str, preset: str) -> float:
 
     CPU time, unlike wall time, is barely touched by other jobs on the machine: it says what the
     work costs, so 2 / (this) bounds the frames/s of 2 workers on 2 free cores (start-up aside).
+    The case also reports this process's peak RSS: the memory one worker needs for one drive.
     """
     from stages.core.store import ArtifactStore
     from stages.geometry.rangemap import get_preset
@@ -83,7 +88,9 @@ def main() -> None:
     if args.case:
         raw, preset, workers = args.case
         if workers == "cpu":
-            print(json.dumps({"cpu_s_per_frame": cpu_seconds_per_frame(raw, preset)}))
+            cost = cpu_seconds_per_frame(raw, preset)
+            peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+            print(json.dumps({"cpu_s_per_frame": cost, "peak_rss_mb": peak_mb}))
         else:
             print(json.dumps({"seconds": ingest_seconds(raw, preset, int(workers))}))
         return
@@ -97,6 +104,7 @@ def main() -> None:
         run_simulate(sim, raw)
         load_start = os.getloadavg()
         runs: dict[str, list[float]] = {}
+        peak_rss: dict[str, list[float]] = {}
         for _ in range(args.rounds):
             for workers in (1, 2):
                 for label, tree in (("before", before), ("after", REPO)):
@@ -104,8 +112,9 @@ def main() -> None:
                     runs.setdefault(f"{label}_{workers}", []).append(took)
                     print(label, workers, took, os.getloadavg()[0], file=sys.stderr)
             for label, tree in (("before", before), ("after", REPO)):
-                cost = run_case_in(tree, __file__, [raw, args.preset, "cpu"])["cpu_s_per_frame"]
-                runs.setdefault(f"{label}_cpu_s_per_frame", []).append(cost)
+                case = run_case_in(tree, __file__, [raw, args.preset, "cpu"])
+                runs.setdefault(f"{label}_cpu_s_per_frame", []).append(case["cpu_s_per_frame"])
+                peak_rss.setdefault(label, []).append(case["peak_rss_mb"])
         seconds = {case: min(times) for case, times in runs.items() if not case.endswith("cpu_s_per_frame")}
         cpu = {label: min(runs[f"{label}_cpu_s_per_frame"]) for label in ("before", "after")}
     fps = {k: frames / v for k, v in seconds.items()}
@@ -121,10 +130,12 @@ def main() -> None:
         "cpu_ms_per_frame_one_process": {label: 1e3 * c for label, c in cpu.items()},
         "cpu_speedup_vs_baseline": cpu["before"] / cpu["after"],
         "frames_per_second_bound_2_free_cores": {label: 2.0 / c for label, c in cpu.items()},
+        "peak_rss_mb_one_process": {label: max(values) for label, values in peak_rss.items()},
         "cpu_count": os.cpu_count(), "python": platform.python_version(),
     }
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(result, indent=2))
+    name = "ingest.json" if (args.drives, args.frames) == (4, 40) else f"ingest-{args.drives}x{args.frames}.json"
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / name).write_text(json.dumps(result, indent=2))
     print(json.dumps(result, indent=2))
 
 

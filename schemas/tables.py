@@ -7,6 +7,8 @@ metadata.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 import numpy as np
 import pyarrow as pa
 from pydantic import ValidationError
@@ -83,11 +85,55 @@ BOXES = make_schema(
 )
 
 
-def _fixed_list(values: np.ndarray, value_type: pa.DataType) -> pa.FixedSizeListArray:
-    """(R, C) array -> fixed-size list array of R rows of C values."""
-    width = values.shape[1]
-    flat = pa.array(np.ascontiguousarray(values).reshape(-1), type=value_type)
-    return pa.FixedSizeListArray.from_arrays(flat, width)
+# The builders below wrap numpy buffers with `pa.Array.from_buffers` instead of calling `pa.array`:
+# `pa.array` imports pandas on its first call (to ask whether its argument is a pandas object), which
+# cost every fresh ingest worker 0.47 s; from buffers, a contiguous array is also taken without a copy.
+
+
+def _numeric(values: np.ndarray, dtype: type[np.generic]) -> pa.Array:
+    """(R,) values -> Arrow array of ``dtype`` (numeric or bool), no nulls.
+
+    ValueError when integers are expected and a value does not convert exactly (numpy's cast would
+    truncate 0.5 or wrap 2**31 silently; whole floats such as 3.0 are taken, as pyarrow's safe cast does).
+    """
+    values = np.asarray(values)
+    flat = np.ascontiguousarray(values, dtype).reshape(-1)
+    exact = np.can_cast(values.dtype, dtype) or not np.issubdtype(dtype, np.integer)
+    if not exact and not np.array_equal(flat, values.reshape(-1)):
+        raise ValueError(f"{values.dtype} values from {values.min()} to {values.max()} are not all {np.dtype(dtype)}")
+    if flat.dtype == np.bool_:
+        return pa.Array.from_buffers(pa.bool_(), len(flat), [None, pa.py_buffer(np.packbits(flat, bitorder="little"))])
+    return pa.Array.from_buffers(pa.from_numpy_dtype(flat.dtype), len(flat), [None, pa.py_buffer(flat)])
+
+
+def _string_array(data: bytes, offsets: np.ndarray) -> pa.StringArray:
+    """UTF-8 ``data`` cut at ``offsets`` ((R+1,) byte positions, from 0 to len(data)) -> R strings."""
+    if offsets[-1] > np.iinfo(np.int32).max:
+        raise ValueError(f"{offsets[-1]} bytes of strings exceed one Arrow string array (2 GiB); write in chunks")
+    return pa.Array.from_buffers(
+        pa.string(), len(offsets) - 1, [None, pa.py_buffer(offsets.astype(np.int32)), pa.py_buffer(data)]
+    )
+
+
+def _strings(texts: Iterable[str]) -> pa.StringArray:
+    """Python (or numpy) strings -> Arrow string array."""
+    encoded = [text.encode() for text in texts]
+    offsets = np.zeros(len(encoded) + 1, np.int64)
+    np.cumsum([len(e) for e in encoded], out=offsets[1:])
+    return _string_array(b"".join(encoded), offsets)
+
+
+def repeated_strings(text: str, count: int) -> pa.StringArray:
+    """``text`` ``count`` times -> Arrow string array (a sequence name on every row)."""
+    encoded = text.encode()
+    if len(encoded) * count > np.iinfo(np.int32).max:
+        raise ValueError(f"{count} copies of {text!r} exceed one Arrow string array (2 GiB); write in chunks")
+    return pa.repeat(_string_array(encoded, np.array([0, len(encoded)]))[0], count)
+
+
+def _fixed_list(values: np.ndarray, dtype: type[np.generic]) -> pa.FixedSizeListArray:
+    """(R, C) array -> fixed-size list array of R rows of C values of ``dtype``."""
+    return pa.FixedSizeListArray.from_arrays(_numeric(values, dtype), values.shape[1])
 
 
 def frames_table(
@@ -104,24 +150,24 @@ def frames_table(
     count = len(frames)
     schema = frames_schema(spec)
     columns = [
-        pa.array([sequence] * count, pa.string()),
-        pa.array(frames, pa.int32()),
-        pa.array(timestamps, pa.float64()),
-        _fixed_list(np.asarray(poses, np.float64).reshape(count, 16), pa.float64()),
-        _fixed_list(np.asarray(ranges, np.float32).reshape(count, -1), pa.float32()),
-        _fixed_list(np.asarray(masks, bool).reshape(count, -1), pa.bool_()),
-        pa.array(num_points, pa.int32()),
+        repeated_strings(sequence, count),
+        _numeric(frames, np.int32),
+        _numeric(timestamps, np.float64),
+        _fixed_list(np.asarray(poses).reshape(count, 16), np.float64),
+        _fixed_list(np.asarray(ranges).reshape(count, -1), np.float32),
+        _fixed_list(np.asarray(masks).reshape(count, -1), np.bool_),
+        _numeric(num_points, np.int32),
     ]
     return pa.Table.from_arrays(columns, schema=schema)
 
 
 def points_table(sequence: str, frames: np.ndarray, points: np.ndarray) -> pa.Table:
     """Build a points table. Shapes: frames (K,) frame index per point, points (K,4) x y z intensity."""
-    points = np.asarray(points, np.float32)
+    by_column = np.ascontiguousarray(np.asarray(points, np.float32).reshape(-1, 4).T)  # (4, K), one copy
     columns = [
-        pa.repeat(pa.scalar(sequence, pa.string()), len(frames)),
-        pa.array(frames, pa.int32()),
-        *[pa.array(points[:, i], pa.float32()) for i in range(4)],
+        repeated_strings(sequence, len(frames)),
+        _numeric(frames, np.int32),
+        *[_numeric(values, np.float32) for values in by_column],
     ]
     return pa.Table.from_arrays(columns, schema=POINTS)
 
@@ -139,12 +185,12 @@ def boxes_table(
     count = len(boxes)
     scores = np.ones(count, np.float32) if scores is None else np.asarray(scores, np.float32)
     columns = [
-        pa.array([sequence] * count, pa.string()),
-        pa.array(frames, pa.int32()),
-        pa.array(track_ids, pa.int64()),
-        pa.array(list(categories), pa.string()),
-        *[pa.array(boxes[:, i], pa.float64()) for i in range(7)],
-        pa.array(scores, pa.float32()),
+        repeated_strings(sequence, count),
+        _numeric(frames, np.int32),
+        _numeric(track_ids, np.int64),
+        _strings(categories),
+        *[_numeric(boxes[:, i], np.float64) for i in range(7)],
+        _numeric(scores, np.float32),
     ]
     return pa.Table.from_arrays(columns, schema=BOXES)
 

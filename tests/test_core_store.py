@@ -65,6 +65,30 @@ def test_publish_records_files_rows_and_hashes(store):
     art.verify()
 
 
+def test_a_table_written_in_chunks_reads_back_whole_and_refuses_a_foreign_chunk(store):
+    other = make_schema("test-values", 1, [pa.field("v", pa.int64(), nullable=False)], {b"spec": b"other"})
+
+    def build(w):
+        with w.table_writer("values.parquet", TABLE_SCHEMA, row_group_size=2) as out:
+            out.write(values_table(3))
+            out.write(values_table(0))
+            out.write(values_table(2))
+
+    art = store.run_stage("stage-a", "1", Params(), [], build)
+    assert art.read_table("values.parquet").column("v").to_pylist() == [0, 1, 2, 0, 1]
+    assert [e.rows for e in art.manifest.files] == [5]
+    art.verify()
+
+    def foreign(w):
+        with w.table_writer("values.parquet", TABLE_SCHEMA) as out:
+            out.write(values_table(3))
+            out.write(pa.Table.from_arrays([pa.array([7], pa.int64())], schema=other))
+
+    with pytest.raises(InputError, match="a chunk's schema metadata .* differs from its file's"):
+        store.run_stage("stage-a", "1", Params(name="b"), [], foreign)
+    assert len(store.ls("stage-a")) == 1
+
+
 def test_typed_meta_is_checked_on_write_and_on_read(store):
     def twice(w):
         w.write_meta(NoteMeta(note="a", count=1))

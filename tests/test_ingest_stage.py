@@ -157,3 +157,33 @@ def test_split_keeps_the_test_set_fixed_as_drives_arrive(raw_two, tmp_path):
     assert first.version == run_subset(store, dataset.version, train[:1], "train-1-drives").version
     with pytest.raises(InputError, match="the study needs 2 training drives; the dataset has 1"):
         run_split(store, dataset.version, 1, (1, 2))
+
+
+def test_a_drive_written_in_chunks_equals_the_drive_written_whole(raw_two, tmp_path, monkeypatch):
+    """6 frames in chunks of 4 and 2 give the same rows as one chunk of 6, and the same version."""
+    whole = ingest(ArtifactStore(str(tmp_path / "whole")), raw_two)
+    monkeypatch.setattr("stages.ingest.stage.FRAMES_GROUP_ROWS", 4)
+    store = ArtifactStore(str(tmp_path / "chunked"))
+    chunked = ingest(store, raw_two)
+    assert chunked.version == whole.version  # the layout is not part of the version: the rows are
+    for a, b in zip(whole.meta["sequences"], chunked.meta["sequences"], strict=True):
+        one, two = ArtifactStore(str(tmp_path / "whole")).get(a), store.get(b)
+        for name in ("frames.parquet", "points.parquet", "boxes.parquet"):
+            assert two.read_table(name).equals(one.read_table(name), check_metadata=True), name
+        assert [f.rows for f in two.manifest.files] == [f.rows for f in one.manifest.files]
+        assert two.meta == one.meta
+
+
+def test_a_bad_scan_in_a_later_chunk_leaves_nothing_of_its_drive(raw_two, tmp_path, monkeypatch):
+    """The first chunk of drive 2 is written before its last scan turns out truncated: all of it goes."""
+    monkeypatch.setattr("stages.ingest.stage.FRAMES_GROUP_ROWS", 4)
+    raw = tmp_path / "raw"
+    shutil.copytree(raw_two, raw)
+    bad = scan_files(raw)[-1]
+    bad.write_bytes(bad.read_bytes()[:-3])
+    store = ArtifactStore(str(tmp_path / "store"))
+    dataset = ingest(store, raw)
+    [record] = dataset.meta["quarantined"]
+    assert record["sequence"].endswith("drive_0002_sync") and bad.name in record["reason"]
+    assert len(store.ls("ingest")) == 1
+    assert len(list((tmp_path / "store" / "ingest").iterdir())) == 1  # no half-written folder either

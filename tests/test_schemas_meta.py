@@ -1,6 +1,7 @@
 """Typed artifact metadata: validation of each kind, and the one dataset writer's checks."""
 
 import numpy as np
+import pyarrow as pa
 import pytest
 from pydantic import ValidationError
 
@@ -81,3 +82,22 @@ def test_one_writer_refuses_mixed_specs_and_stray_rows(tmp_path) -> None:
     with pytest.raises(InputError, match=r"sequence x: its frames.parquet holds rows of \['y'\]"):
         _sequence(store, "x", table_name="y")
     assert store.ls("dataset") == []
+
+
+def test_a_sequence_table_holding_another_sequences_rows_is_refused_by_name(tmp_path) -> None:
+    store = ArtifactStore(str(tmp_path))
+
+    def tables() -> SequenceTables:
+        zeros = np.zeros((1, TINY.height, TINY.width))
+        return SequenceTables(
+            frames=frames_table(TINY, "a", np.arange(1), np.zeros(1), np.eye(4)[None], zeros, zeros.astype(bool),
+                                np.zeros(1)),
+            points=pa.concat_tables([points_table("a", np.zeros(1), np.zeros((1, 4))),
+                                     points_table("c", np.zeros(2), np.zeros((2, 4))),
+                                     points_table("b", np.zeros(1), np.zeros((1, 4)))]),
+            boxes=boxes_table("a", np.zeros(0), np.zeros(0), [], np.zeros((0, 7))),
+        )
+
+    with pytest.raises(InputError, match=r"sequence a: its points.parquet holds rows of \['b', 'c'\]"):
+        publish_sequence(store, "test", _Params(name="a", preset=TINY.name), "a", tables)
+    assert store.ls("ingest") == []

@@ -272,6 +272,43 @@ class Artifact:
         return f"Artifact({self.stage}/{self.version})"
 
 
+def parquet_options(schema: pa.Schema) -> dict[str, Any]:
+    """Parquet writer options: zstd, with the encodings measured fastest on a 5M-point HDL-64 sequence.
+
+    - no dictionary encoding: zstd shrinks a column of one sequence name to 36 KB without it, and
+      hashing every row costs more than the rest of that column's write; on floats and integers it
+      never paid (3x the time for the same compressed size on sorted frame ids);
+    - byte-stream split for top-level float columns: 9.5% smaller and 38% faster to read, at the
+      same write time;
+    - no min/max statistics on string columns: every row of a sequence file holds the same name,
+      and comparing 5M names took 60 ms of a 500 ms write.
+    """
+    return {
+        "compression": "zstd",
+        "use_dictionary": False,
+        "use_byte_stream_split": [f.name for f in schema if pa.types.is_floating(f.type)] or False,
+        "write_statistics": [f.name for f in schema if not pa.types.is_string(f.type)] or False,
+    }
+
+
+class TableSink:
+    """The open end of `ArtifactWriter.table_writer`: validates and appends chunks, counts rows."""
+
+    def __init__(self, writer: pq.ParquetWriter, schema: pa.Schema, row_group_size: int | None) -> None:
+        self._writer = writer
+        self.schema = schema
+        self._row_group_size = row_group_size
+        self.rows = 0
+
+    def write(self, chunk: pa.Table) -> None:
+        """Append ``chunk`` (a table of this file's schema, metadata included; InputError otherwise)."""
+        validate_table(chunk, self.schema)
+        if chunk.schema.metadata != self.schema.metadata:
+            raise InputError("a chunk's schema metadata (e.g. its range-map spec) differs from its file's")
+        self._writer.write_table(chunk, row_group_size=self._row_group_size)
+        self.rows += chunk.num_rows
+
+
 class ArtifactWriter:
     """Collects the payload of one artifact under construction (handed to a stage's build function)."""
 
@@ -291,17 +328,23 @@ class ArtifactWriter:
         return f"{self.work_path}/{name}"
 
     def write_table(self, name: str, table: pa.Table, row_group_size: int | None = None) -> None:
-        """Write a Parquet file after validating ``table`` against its own spf2 schema metadata.
+        """Write a Parquet file after validating ``table`` against its own spf2 schema metadata."""
+        with self.table_writer(name, table.schema, row_group_size) as out:
+            out.write(table)
 
-        zstd; dictionary encoding only for string columns (names): trying it on measured floats (points,
-        range maps) costs more than half of the write and never pays, and on integer columns (frame
-        ids, sorted runs) it takes 3x the time of plain encoding for the same zstd-compressed size.
+    @contextlib.contextmanager
+    def table_writer(self, name: str, schema: pa.Schema, row_group_size: int | None = None) -> Iterator[TableSink]:
+        """A Parquet file written chunk by chunk: ``out.write(chunk)`` appends a table of ``schema``.
+
+        Memory stays that of one chunk however long the file grows. Each chunk is validated against
+        ``schema`` (an spf2 schema) before it is written; the row count is recorded when the block ends.
         """
-        validate_table(table)
-        path = self._claim(name, table.num_rows)
-        dictionary = [f.name for f in table.schema if pa.types.is_string(f.type)]
-        with self.fs.open(path, "wb") as f:
-            pq.write_table(table, f, row_group_size=row_group_size, compression="zstd", use_dictionary=dictionary)
+        check_schema(schema)
+        path = self._claim(name, None)
+        with self.fs.open(path, "wb") as f, pq.ParquetWriter(f, schema, **parquet_options(schema)) as writer:
+            sink = TableSink(writer, schema, row_group_size)
+            yield sink
+        self._rows[name] = sink.rows
 
     def write_bytes(self, name: str, data: bytes) -> None:
         path = self._claim(name, None)

@@ -11,10 +11,13 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+import pyarrow as pa
 from pydantic import Field
 
 from schemas.meta import DatasetMeta, QuarantineRecord
@@ -22,7 +25,13 @@ from schemas.rangemap_spec import RangeMapSpec
 from schemas.tables import boxes_table, frames_table, points_table
 from stages.core.compute import dask_client, each_result
 from stages.core.config import StageParams
-from stages.core.datasets import SequenceTables, load_dataset, publish_dataset, publish_sequence
+from stages.core.datasets import (
+    FRAMES_GROUP_ROWS,
+    SequenceSink,
+    load_dataset,
+    publish_dataset,
+    stream_sequence,
+)
 from stages.core.errors import InputError
 from stages.core.store import Artifact, ArtifactStore, check_may_build, compute_version
 from stages.geometry.rangemap import get_preset, project
@@ -100,31 +109,43 @@ def scan_to_range_map(xyz: np.ndarray, spec: RangeMapSpec) -> tuple[np.ndarray, 
     return project(xyz, spec)
 
 
-def build_sequence_tables(
-    reader: SequenceReader, spec: RangeMapSpec, max_range_m: float = DEFAULT_MAX_RANGE_M
-) -> SequenceTables:
-    """Read every scan of a sequence and build its frames, points and boxes tables.
+def frames_chunk(
+    reader: SequenceReader, spec: RangeMapSpec, frames: np.ndarray, timestamps: np.ndarray, poses: np.ndarray,
+    max_range_m: float = DEFAULT_MAX_RANGE_M,
+) -> tuple[pa.Table, pa.Table]:
+    """Read, check and project the scans ``frames`` (F,) of a sequence: (frames table, points table).
 
-    A scan with a point beyond ``max_range_m`` metres is refused (InputError naming its file).
+    timestamps (F,) s and poses (F,4,4) are those of the same frames. A scan with a point beyond
+    ``max_range_m`` metres is refused (InputError naming its file).
     """
-    count = reader.num_frames
-    ranges = np.zeros((count, spec.height, spec.width), np.float32)
-    masks = np.zeros((count, spec.height, spec.width), bool)
-    num_points = np.zeros(count, np.int32)
-    point_chunks, frame_chunks = [], []
-    for i in range(count):
-        scan = check_range(reader.read_points(i), max_range_m, reader.scan_path(i))
-        ranges[i], masks[i] = scan_to_range_map(scan[:, :3], spec)
-        num_points[i] = len(scan)
-        point_chunks.append(scan)
-        frame_chunks.append(np.full(len(scan), i, np.int32))
-    frame_ids = np.arange(count, dtype=np.int32)
-    boxes = reader.read_boxes()
-    return SequenceTables(
-        frames=frames_table(spec, reader.name, frame_ids, reader.timestamps, reader.poses, ranges, masks, num_points),
-        points=points_table(reader.name, np.concatenate(frame_chunks), np.concatenate(point_chunks)),
-        boxes=boxes_table(reader.name, boxes.frame, boxes.track_id, boxes.category, boxes.boxes),
+    ranges = np.zeros((len(frames), spec.height, spec.width), np.float32)
+    masks = np.zeros((len(frames), spec.height, spec.width), bool)
+    num_points = np.zeros(len(frames), np.int32)
+    scans = []
+    for row, frame in enumerate(frames):
+        scan = check_range(reader.read_points(int(frame)), max_range_m, reader.scan_path(int(frame)))
+        ranges[row], masks[row] = scan_to_range_map(scan[:, :3], spec)
+        num_points[row] = len(scan)
+        scans.append(scan)
+    return (
+        frames_table(spec, reader.name, frames, timestamps, poses, ranges, masks, num_points),
+        points_table(reader.name, np.repeat(frames.astype(np.int32), num_points), np.concatenate(scans)),
     )
+
+
+def write_sequence(
+    sink: SequenceSink, reader: SequenceReader, spec: RangeMapSpec, max_range_m: float = DEFAULT_MAX_RANGE_M
+) -> pa.Table:
+    """Append a sequence's frames and points to ``sink``, `FRAMES_GROUP_ROWS` scans at a time; its boxes table.
+
+    Memory is that of one chunk, not of the drive: a 4,500-frame KITTI raw drive holds ~550M points.
+    """
+    timestamps, poses = reader.timestamps, reader.poses
+    for start in range(0, reader.num_frames, FRAMES_GROUP_ROWS):
+        frames = np.arange(start, min(start + FRAMES_GROUP_ROWS, reader.num_frames))
+        sink.write(*frames_chunk(reader, spec, frames, timestamps[frames], poses[frames], max_range_m))
+    boxes = reader.read_boxes()
+    return boxes_table(reader.name, boxes.frame, boxes.track_id, boxes.category, boxes.boxes)
 
 
 def sequence_params(reader: SequenceReader, source: Source, spec: RangeMapSpec, max_range_m: float) -> SequenceParams:
@@ -141,8 +162,8 @@ def ingest_sequence(
     raw_key: the sequence's `fingerprint` when the caller has it already (else it is computed here).
     """
     params = sequence_params(reader, source, spec, max_range_m)
-    return publish_sequence(
-        store, CODE_VERSION, params, reader.name, lambda: build_sequence_tables(reader, spec, max_range_m),
+    return stream_sequence(
+        store, CODE_VERSION, params, reader.name, lambda sink: write_sequence(sink, reader, spec, max_range_m),
         fingerprint(reader) if raw_key is None else raw_key,
     )
 
@@ -166,6 +187,16 @@ def raw_key_or_none(reader: SequenceReader) -> str | None:
         return fingerprint(reader)
     except InputError:
         return None
+
+
+def raw_keys(readers: list[SequenceReader]) -> dict[str, str | None]:
+    """{sequence name: `raw_key_or_none`}, hashed on one thread per core (hashlib and reads release the GIL).
+
+    The keys decide which sequences are cache hits before any Dask worker starts, so this is serial
+    work of the ingest: 160 HDL-64 frames took 0.35 s on one thread.
+    """
+    with ThreadPoolExecutor(max_workers=max(1, min(len(readers), os.cpu_count() or 1))) as pool:
+        return dict(zip([r.name for r in readers], pool.map(raw_key_or_none, readers), strict=True))
 
 
 def cached_version(
@@ -192,7 +223,7 @@ def run_ingest(store: ArtifactStore, params: IngestParams) -> Artifact:
     readers = discover(params.source, params.path)
     if not readers:
         raise InputError(f"{params.path}: no {params.source} sequences found")
-    keys = {r.name: raw_key_or_none(r) for r in readers}  # hashed once: the tasks reuse them
+    keys = raw_keys(readers)  # hashed once: the tasks reuse them
     outcomes = [SequenceOutcome(r.name, v, None) for r in readers
                 if (v := cached_version(store, r, params, spec, keys[r.name]))]
     pending = [r for r in readers if r.name not in {o.sequence for o in outcomes}]
