@@ -12,11 +12,12 @@ dataset) and `--steps` shuffled training steps of the `tiny` preset (batch 8, 1 
   its batch from those arrays. The loader this replaced (commit 6b672f8) cannot read datasets written
   with today's typed metadata, so the baseline is rebuilt this way rather than run from that commit.
 
-The two alternate per size, each case in its own process. Reports peak RSS (ru_maxrss) and samples/s
-and the machine load; writes JSON to stdout and benchmarks/results/memory.json and the curve to
-benchmarks/memory.png.
+The two alternate per size, each case in its own process, and the whole sweep repeats `--rounds`
+times. Reports, per loader and size, the median over rounds of samples/s and the largest peak RSS
+(ru_maxrss), every round's values, and the machine load; writes JSON to stdout and
+benchmarks/results/memory.json and the curve to benchmarks/memory.png.
 
-    OMP_NUM_THREADS=1 python benchmarks/memory.py [--drives 2,4,8,16] [--steps 6] [--work /tmp/spf2-memory]
+    OMP_NUM_THREADS=1 python benchmarks/memory.py [--drives 2,4,8,16] [--steps 6] [--rounds 1] [--work /tmp/spf2-memory]
 """
 
 from __future__ import annotations
@@ -87,6 +88,17 @@ def make_datasets(work: str, sizes: list[int]) -> tuple[str, dict[int, str]]:
     return root, {n: run_subset(store, full.version, names[:n], f"first-{n}").version for n in sizes}
 
 
+def summarise(runs: list[dict]) -> dict:
+    """One case over its rounds: the median samples/s, the largest peak RSS and the load range."""
+    import statistics
+
+    loads = [r["load_average_1min"] for r in runs]
+    return {"drives": runs[0]["drives"], "loader": runs[0]["loader"], "train_windows": runs[0]["train_windows"],
+            "samples_per_s": statistics.median(r["samples_per_s"] for r in runs),
+            "peak_rss_mb": max(r["peak_rss_mb"] for r in runs),
+            "load_average_1min": max(loads), "load_average_1min_min": min(loads)}
+
+
 def curve_png(rows: list[dict], path: Path) -> None:
     """Peak RSS and samples/s over drives, one line per loader."""
     import matplotlib
@@ -107,7 +119,7 @@ def curve_png(rows: list[dict], path: Path) -> None:
         ax.get_xaxis().set_minor_locator(matplotlib.ticker.NullLocator())
         ax.grid(alpha=0.3)
         ax.legend()
-    loads = [r["load_average_1min"] for r in rows]
+    loads = [r["load_average_1min"] for r in rows] + [r["load_average_1min_min"] for r in rows]
     fig.suptitle(f"one tiny training process per point, 1 thread; machine load {min(loads):.1f}-{max(loads):.1f}"
                  f" on {os.cpu_count()} cores", fontsize=9)
     fig.tight_layout()
@@ -119,6 +131,7 @@ def main() -> None:
     parser.add_argument("--drives", default="2,4,8,16")
     parser.add_argument("--steps", type=int, default=6)
     parser.add_argument("--batch", type=int, default=8)
+    parser.add_argument("--rounds", type=int, default=1, help="sweeps over all cases, alternating")
     parser.add_argument("--work", default="/tmp/spf2-memory")
     parser.add_argument("--case", nargs=5, metavar=("STORE", "DATASET", "STEPS", "BATCH", "LOADER"),
                         help=argparse.SUPPRESS)
@@ -130,12 +143,15 @@ def main() -> None:
     sizes = [int(n) for n in args.drives.split(",")]
     root, datasets = make_datasets(args.work, sizes)
     load_start = os.getloadavg()
-    rows = []
-    for n in sizes:
-        for loader in LOADERS:
-            row = run_case_in(REPO, __file__, [root, datasets[n], str(args.steps), str(args.batch), loader])
-            rows.append({"drives": n, **row, "load_average_1min": os.getloadavg()[0]})
-            print(json.dumps(rows[-1]), file=sys.stderr)
+    runs = []
+    for round_ in range(args.rounds):
+        for n in sizes:
+            for loader in LOADERS:
+                row = run_case_in(REPO, __file__, [root, datasets[n], str(args.steps), str(args.batch), loader])
+                runs.append({"round": round_, "drives": n, **row, "load_average_1min": os.getloadavg()[0]})
+                print(json.dumps(runs[-1]), file=sys.stderr)
+    rows = [summarise([r for r in runs if r["drives"] == n and r["loader"] == loader])
+            for n in sizes for loader in LOADERS]
 
     def of(loader: str, n: int, key: str) -> float:
         return next(r[key] for r in rows if r["drives"] == n and r["loader"] == loader)
@@ -143,7 +159,8 @@ def main() -> None:
     rss = {loader: [of(loader, n, "peak_rss_mb") for n in sizes] for loader in LOADERS}
     report = {
         "benchmark": "memory", "baseline": "in-memory: every window loaded by read_sequence_arrays (this checkout)",
-        "threads": 1, "load_average_start": load_start, "load_average_end": os.getloadavg(), "rows": rows,
+        "threads": 1, "steps": args.steps, "batch": args.batch, "rounds": args.rounds,
+        "load_average_start": load_start, "load_average_end": os.getloadavg(), "rows": rows, "runs": runs,
         "peak_rss_max_over_min": {loader: max(values) / min(values) for loader, values in rss.items()},
         "peak_rss_streaming_over_in_memory": {n: of("streaming", n, "peak_rss_mb") / of("in-memory", n, "peak_rss_mb")
                                               for n in sizes},
