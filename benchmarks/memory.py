@@ -15,9 +15,10 @@ dataset) and `--steps` shuffled training steps of the `tiny` preset (batch 8, 1 
 The two alternate per size, each case in its own process, and the whole sweep repeats `--rounds`
 times. One more process, on the largest dataset, checks that the prefetch hides the decoding: the
 same steps with each batch decoded before its step, then decoded on the prefetch thread while the
-previous step runs (two runs in one process, each with its own cold row-group cache). Reports, per loader and size, the median over rounds of samples/s and the largest peak RSS
-(ru_maxrss), every round's values, and the machine load; writes JSON to stdout and
-benchmarks/results/memory.json and the curve to benchmarks/memory.png.
+previous step runs (two runs in one process, each with its own cold row-group cache). Reports, per
+loader and size, the median over rounds of samples/s and the largest peak RSS (ru_maxrss), every
+round's values, and the machine load; writes JSON to stdout and benchmarks/results/memory.json and
+the curve to benchmarks/memory.png.
 
     OMP_NUM_THREADS=1 python benchmarks/memory.py [--drives 2,4,8,16] [--steps 6] [--rounds 1] [--work /tmp/spf2-memory]
 """
@@ -158,12 +159,12 @@ def make_datasets(work: str, sizes: list[int]) -> tuple[str, dict[int, str]]:
 
 
 def summarise(runs: list[dict]) -> dict:
-    """One case over its rounds: the median samples/s, the largest peak RSS and the load range."""
+    """One case over its rounds: the median samples/s, the largest peak RSS and the (min, max) load."""
     loads = [r["load_average_1min"] for r in runs]
     return {"drives": runs[0]["drives"], "loader": runs[0]["loader"], "train_windows": runs[0]["train_windows"],
             "samples_per_s": statistics.median(r["samples_per_s"] for r in runs),
             "peak_rss_mb": max(r["peak_rss_mb"] for r in runs),
-            "load_average_1min": max(loads), "load_average_1min_min": min(loads)}
+            "load_average_1min_range": [min(loads), max(loads)]}
 
 
 def curve_png(rows: list[dict], path: Path, rounds: int, steps: int, batch: int) -> None:
@@ -187,7 +188,7 @@ def curve_png(rows: list[dict], path: Path, rounds: int, steps: int, batch: int)
         ax.set_ylim(bottom=0)
         ax.grid(alpha=0.3)
         ax.legend()
-    loads = [r["load_average_1min"] for r in rows] + [r["load_average_1min_min"] for r in rows]
+    loads = [load for r in rows for load in r["load_average_1min_range"]]
     fig.suptitle(f"one tiny training process per point, 1 thread, {steps} steps of batch {batch}; samples/s the median and"
                  f" RSS the largest of {rounds} rounds; load {min(loads):.1f}-{max(loads):.1f} on {os.cpu_count()} cores",
                  fontsize=8)
