@@ -17,7 +17,6 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, TypeVar
 
 from stages.baselines.stage import BaselineParams, run_baseline
-from stages.core.errors import ArtifactError
 from stages.core.store import ArtifactStore, CacheMiss, cache_only
 from stages.detect.config import FinetuneParams, TrainDetectorParams
 from stages.detect.stage import DetectParams, run_detect
@@ -238,10 +237,9 @@ def scaling_report_task(store_uri: str, drives: tuple[int, ...], evaluations: li
 
 def current_model_task(store_uri: str, alias: str) -> str | None:
     """The model version ``alias`` points at, or None before the first promotion."""
-    try:
-        return ArtifactStore(store_uri).get(alias).version
-    except ArtifactError:
-        return None
+    store = ArtifactStore(store_uri)
+    target = store.alias_target(alias)
+    return None if target is None else store.get(target).version
 
 
 def promote_task(store_uri: str, alias: str, candidate: str, candidate_eval: str, current: str | None,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import datetime as dt
 import functools
 import hashlib
+import hmac
 import importlib.metadata
 import json
 import socket
@@ -26,6 +27,14 @@ class FileEntry(BaseModel):
     rows: int | None = None
 
 
+class ManifestSignature(BaseModel):
+    """Who signed a manifest (``key_id``: sha256 prefix of the key, not the key) and the HMAC-SHA256 (hex)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    key_id: str
+    hmac: str
+
+
 class Manifest(BaseModel):
     """Contents of ``_MANIFEST.json``, the commit marker of an artifact."""
 
@@ -43,16 +52,46 @@ class Manifest(BaseModel):
     files: list[FileEntry]
     meta: dict[str, Any] = {}
     seal: dict[str, str] = {}
-    """sha256 (16 hex) of every other field's canonical JSON when written: shows a later hand edit."""
+    """sha256 (16 hex) of every other field's canonical JSON when written: shows a later hand edit
+    (anyone can recompute it, so it proves nothing about who wrote the manifest; the signature does)."""
+    signature: ManifestSignature | None = None
+    """HMAC-SHA256 of the manifest under a key kept outside the store, when the writer had one."""
+
+
+def _canonical(value: Any) -> bytes:
+    return json.dumps(value, sort_keys=True, separators=(",", ":")).encode()
 
 
 def manifest_seal(manifest: Manifest) -> dict[str, str]:
-    """{field: sha256 prefix of its canonical JSON} over every field but the seal itself."""
-    fields = manifest.model_dump(mode="json", exclude={"seal"})
-    return {
-        name: hashlib.sha256(json.dumps(value, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
-        for name, value in fields.items()
-    }
+    """{field: sha256 prefix of its canonical JSON} over every field but the seal and the signature."""
+    fields = manifest.model_dump(mode="json", exclude={"seal", "signature"})
+    return {name: hashlib.sha256(_canonical(value)).hexdigest()[:16] for name, value in fields.items()}
+
+
+def key_id(key: bytes) -> str:
+    """The public name of a signing key: the first 16 hex digits of its sha256."""
+    return hashlib.sha256(key).hexdigest()[:16]
+
+
+def manifest_hmac(manifest: Manifest, key: bytes) -> str:
+    """HMAC-SHA256 (hex) under ``key`` of the canonical JSON of every field but the signature (seal included)."""
+    return hmac.new(key, _canonical(manifest.model_dump(mode="json", exclude={"signature"})), hashlib.sha256).hexdigest()
+
+
+def sign_manifest(manifest: Manifest, key: bytes) -> Manifest:
+    """``manifest`` with its signature under ``key``."""
+    return manifest.model_copy(update={"signature": ManifestSignature(key_id=key_id(key), hmac=manifest_hmac(manifest, key))})
+
+
+def signature_problem(manifest: Manifest, key: bytes) -> str | None:
+    """Why ``manifest`` is not signed by ``key`` (None when it is)."""
+    if manifest.signature is None:
+        return "manifest is not signed (the store was written without SPF2_SIGNING_KEY_FILE)"
+    if manifest.signature.key_id != key_id(key):
+        return f"manifest is signed by key {manifest.signature.key_id}, not by this machine's key {key_id(key)}"
+    if not hmac.compare_digest(manifest.signature.hmac, manifest_hmac(manifest, key)):
+        return "manifest signature does not match its contents: the manifest was edited after it was signed"
+    return None
 
 
 def canonical_params(params: BaseModel) -> dict[str, Any]:

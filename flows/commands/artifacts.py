@@ -26,24 +26,27 @@ def register(app: typer.Typer) -> None:
             typer.echo(f"{artifact.stage:<14} {artifact.version}  {artifact.manifest.created}  {files}")
         for name, reason in broken:
             typer.echo(f"{name.split('/')[0]:<14} {name.split('/')[1]}  BROKEN: {reason}")
-        for alias, target in art_store.aliases().items():
+        aliases, broken_aliases = art_store.aliases_with_broken()
+        for alias, target in aliases.items():
             typer.echo(f"alias {alias} -> {target}")
+        for path, reason in broken_aliases:
+            typer.echo(f"alias BROKEN: {reason}")
 
     @artifacts.command("show")
     def show(
         version: str,
         store: str = StoreOption,
-        verify: bool = typer.Option(False, help="Check the manifest against itself and the folder, re-hash files."),
+        verify: bool = typer.Option(False, help="Check the manifest against itself, its signature (with "
+                                    "SPF2_SIGNING_KEY_FILE) and the folder: re-hash files, refuse symbolic links."),
     ) -> None:
         """Print the manifest of VERSION (a version, a unique prefix or an alias)."""
         from stages.core.store import ArtifactStore
 
         artifact = ArtifactStore(store).get(version)
-        if verify:
-            artifact.verify()
+        proven = artifact.verify() if verify else None
         typer.echo(json.dumps(json.loads(artifact.manifest.model_dump_json()), indent=2))
-        if verify:
-            typer.echo(f"verified {artifact.stage}/{artifact.version}: manifest, file list and hashes agree")
+        if proven:
+            typer.echo(proven)
 
     @artifacts.command("lineage")
     def lineage(version: str, store: str = StoreOption) -> None:

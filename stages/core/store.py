@@ -25,6 +25,7 @@ from __future__ import annotations
 import contextlib
 import contextvars
 import hashlib
+import io
 import json
 import logging
 import os
@@ -41,10 +42,20 @@ from fsspec.implementations.local import LocalFileSystem
 from pydantic import BaseModel, ValidationError
 
 from schemas.base import check_schema, validate_table
-from schemas.manifest import FileEntry, Manifest, build_manifest, canonical_params, manifest_seal
+from schemas.manifest import (
+    FileEntry,
+    Manifest,
+    build_manifest,
+    canonical_params,
+    key_id,
+    manifest_seal,
+    sign_manifest,
+    signature_problem,
+)
 from schemas.meta import ArtifactMeta
 from stages.core.config import DEFAULT_STORE
 from stages.core.errors import ArtifactError, InputError
+from stages.core.signing import SIGNING_KEY_ENV, signing_key
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +66,11 @@ _TMP_PREFIX = ".tmp-"
 _VERSION_CHARS = 16
 STAGE_NAME = re.compile(r"[a-z][a-z0-9]*(-[a-z0-9]+)*")
 """What a stage name looks like: lowercase words joined by hyphens."""
+VERSION = re.compile(r"[0-9a-f]{16}")
+"""A whole version: 16 lowercase hex digits."""
+VERSION_PREFIX = re.compile(r"[0-9a-f]{1,16}")
+ALIAS_NAME = re.compile(r"[a-z][a-z0-9_-]{0,63}")
+"""What an alias name looks like; one made of hex digits only is refused too (it could be a version prefix)."""
 
 MetaT = TypeVar("MetaT", bound=ArtifactMeta)
 
@@ -122,13 +138,33 @@ def check_may_build(what: str) -> None:
         raise CacheMiss(f"{what} is not in the store yet")
 
 
+def _refuse_link(path: str, root: str) -> None:
+    """ArtifactError when the local ``path`` is a symbolic link, or reached through one, below ``root``."""
+    real = os.path.realpath(path)
+    if os.path.relpath(real, os.path.realpath(root)) != os.path.relpath(path, root):
+        raise ArtifactError(f"{path}: is a symbolic link (or inside one) to {real}; an artifact holds regular "
+                            "files only, refusing to read it")
+
+
+def _check_alias_name(alias: str) -> None:
+    """ArtifactError unless ``alias`` is a valid alias name (never a version or a prefix of one)."""
+    if not ALIAS_NAME.fullmatch(alias) or VERSION_PREFIX.fullmatch(alias):
+        raise ArtifactError(
+            f"invalid alias name {alias!r}: a lowercase letter, then up to 63 of a-z 0-9 _ -, not only hex digits "
+            "(those name versions)"
+        )
+
+
 class Artifact:
     """Read-only view of one published artifact."""
 
-    def __init__(self, fs: fsspec.AbstractFileSystem, path: str, manifest: Manifest) -> None:
+    def __init__(self, fs: fsspec.AbstractFileSystem, path: str, manifest: Manifest, key: bytes | None = None) -> None:
+        """``key``: the signing key the manifest must be signed with before any payload is read (None: no key)."""
         self.fs = fs
         self.path = path
         self.manifest = manifest
+        self._key = key
+        self._signature_checked = key is None
 
     @property
     def version(self) -> str:
@@ -174,11 +210,39 @@ class Artifact:
     def files(self) -> list[str]:
         return [entry.name for entry in self.manifest.files]
 
+    def _entry(self, name: str) -> FileEntry:
+        for entry in self.manifest.files:
+            if entry.name == name:
+                return entry
+        raise ArtifactError(f"artifact {self.stage}/{self.version} has no file {name!r}; it has {self.files}")
+
+    def _check_signature(self) -> None:
+        """ArtifactError unless the manifest is signed by the configured key (once per artifact; no key: nothing)."""
+        if self._signature_checked:
+            return
+        assert self._key is not None
+        problem = signature_problem(self.manifest, self._key)
+        if problem:
+            raise ArtifactError(f"{self.path}/{MANIFEST}: {problem}; refusing to read {self.stage}/{self.version}")
+        self._signature_checked = True
+
     def file_path(self, name: str) -> str:
-        """Full path of payload file ``name`` on the store's file system."""
-        if name not in self.files:
-            raise ArtifactError(f"artifact {self.stage}/{self.version} has no file {name!r}; it has {self.files}")
-        return f"{self.path}/{name}"
+        """Full path of payload file ``name``, checked before anything reads it: listed in the manifest, the
+        manifest signed (when a key is configured), a regular file inside the artifact folder (no symlink
+        anywhere on the way, local stores) of the manifest's size. The content hash is checked by
+        :meth:`read_bytes` (whole files) and :meth:`verify`; tables are read in parts and checked by size."""
+        entry = self._entry(name)
+        self._check_signature()
+        path = f"{self.path}/{name}"
+        if isinstance(self.fs, LocalFileSystem):
+            _refuse_link(path, os.path.dirname(os.path.dirname(self.path)))
+        size = self.fs.size(path) if self.fs.exists(path) else None
+        if size is None:
+            raise ArtifactError(f"{path}: file of artifact {self.stage}/{self.version} is missing")
+        if size != entry.bytes:
+            raise ArtifactError(f"{path}: does not match its manifest ({size} bytes, manifest {entry.bytes}); "
+                                "the file was changed, refusing to read it")
+        return path
 
     def local_path(self, name: str) -> str:
         """Local file-system path of ``name`` (only for stores on the local disk)."""
@@ -187,13 +251,23 @@ class Artifact:
         return self.file_path(name)
 
     def open(self, name: str, mode: str = "rb") -> BinaryIO:
+        """The payload file ``name`` as a binary stream of its verified bytes (see :meth:`read_bytes`)."""
         if "w" in mode or "a" in mode:
             raise ArtifactError(f"artifact {self.stage}/{self.version} is write-once; cannot open {name!r} for writing")
-        return self.fs.open(self.file_path(name), mode)
+        return io.BytesIO(self.read_bytes(name))
 
     def read_bytes(self, name: str) -> bytes:
-        with self.open(name) as f:
-            return f.read()
+        """The whole payload file ``name``, after checking its size and sha256 against the manifest
+        (ArtifactError naming the file when they differ: nothing changed since publication is ever loaded)."""
+        path = self.file_path(name)
+        with self.fs.open(path, "rb") as f:
+            data = f.read()
+        entry = self._entry(name)
+        digest = hashlib.sha256(data).hexdigest()
+        if len(data) != entry.bytes or digest != entry.sha256:
+            raise ArtifactError(f"{path}: does not match its manifest (sha256 {digest[:12]}, manifest "
+                                f"{entry.sha256[:12]}); the file was changed, refusing to load it")
+        return data
 
     def read_json(self, name: str) -> Any:
         return json.loads(self.read_bytes(name))
@@ -248,12 +322,19 @@ class Artifact:
             edited = sorted(k for k, v in manifest_seal(manifest).items() if manifest.seal.get(k) != v)
             if edited:
                 found.append(f"manifest fields {edited} were edited after the artifact was written")
+        if self._key is not None and (problem := signature_problem(manifest, self._key)):
+            found.append(problem)
         present = {p.rstrip("/").rsplit("/", 1)[-1] for p in self.fs.ls(self.path, detail=False)} - {MANIFEST}
         for name in sorted(present - set(self.files)):
             found.append(f"file {name} is in the folder but not in the manifest")
+        links = self._links(present | {MANIFEST})
+        found += [f"{name} is a symbolic link to {target}: an artifact holds regular files only"
+                  for name, target in links.items()]
         for entry in manifest.files:
             if entry.name not in present:
                 found.append(f"file {entry.name} is missing ({self.path}/{entry.name})")
+                continue
+            if entry.name in links:
                 continue
             digest, size = _sha256_of(self.fs, f"{self.path}/{entry.name}")
             if digest != entry.sha256 or size != entry.bytes:
@@ -261,12 +342,28 @@ class Artifact:
                              f"manifest: {entry.bytes} bytes, {entry.sha256[:12]})")
         return found
 
-    def verify(self) -> None:
-        """Raise ArtifactError naming every problem :meth:`problems` finds."""
+    def _links(self, names: set[str]) -> dict[str, str]:
+        """{name: target} of the entries among ``names`` that are symbolic links, the folder itself as '.'
+        (local stores only; elsewhere there are none)."""
+        if not isinstance(self.fs, LocalFileSystem):
+            return {}
+        paths = {".": self.path} | {name: f"{self.path}/{name}" for name in names}
+        root = os.path.dirname(os.path.dirname(self.path))
+        return {name: os.path.realpath(path) for name, path in paths.items()
+                if os.path.relpath(os.path.realpath(path), os.path.realpath(root)) != os.path.relpath(path, root)}
+
+    def verify(self) -> str:
+        """Raise ArtifactError naming every problem :meth:`problems` finds; else what was proven (one line)."""
         found = self.problems()
         if found:
             raise ArtifactError(f"artifact {self.stage}/{self.path.rsplit('/', 1)[-1]} fails verification: "
                                 + "; ".join(found))
+        agreed = f"verified {self.stage}/{self.version}: manifest, file list and hashes agree"
+        if self._key is not None:
+            return f"{agreed}; signed by key {key_id(self._key)} (this machine's {SIGNING_KEY_ENV})"
+        signer = f"signed by key {self.manifest.signature.key_id}, " if self.manifest.signature else ""
+        return (f"{agreed}; {signer}signature not checked (no {SIGNING_KEY_ENV}): this proves the files are what "
+                "the manifest lists, not who wrote the manifest")
 
     def __repr__(self) -> str:
         return f"Artifact({self.stage}/{self.version})"
@@ -386,12 +483,18 @@ class ArtifactStore:
     """A root URI holding ``<stage>/<version>/`` artifacts, aliases and scratch space."""
 
     def __init__(self, root: str = DEFAULT_STORE) -> None:
+        """InputError naming ``root`` when its protocol is unknown or its file system is not installed; the
+        signing key (``SPF2_SIGNING_KEY_FILE``) is read here, so every artifact read checks against it."""
         self.uri = root
-        self.fs, path = fsspec.core.url_to_fs(root)
+        try:
+            self.fs, path = fsspec.core.url_to_fs(root)
+        except (ValueError, ImportError) as exc:
+            raise InputError(f"--store {root}: {' '.join(str(exc).split())}") from None
         self.root = path.rstrip("/") or "/"
         self.is_local = isinstance(self.fs, LocalFileSystem)
         if self.is_local:
             self.root = os.path.abspath(self.root)
+        self.key = signing_key(self.root if self.is_local else None)
 
     def __reduce__(self) -> tuple[type, tuple[str]]:
         return (ArtifactStore, (self.uri,))
@@ -420,7 +523,7 @@ class ArtifactStore:
             raise ArtifactError(
                 f"{manifest_path}: unreadable manifest ({where + ': ' if where else ''}{first['msg']})"
             ) from None
-        return Artifact(self.fs, path, manifest)
+        return Artifact(self.fs, path, manifest, self.key)
 
     def exists(self, stage: str, version: str) -> bool:
         return self.fs.exists(f"{self._dir(stage, version)}/{MANIFEST}")
@@ -496,6 +599,8 @@ class ArtifactStore:
                 files=writer.file_entries(),
                 meta=writer.meta,
             )
+            if self.key is not None:
+                manifest = sign_manifest(manifest, self.key)
             self._publish(stage, version, work, manifest)
         except BaseException:
             self._remove(work)
@@ -594,18 +699,23 @@ class ArtifactStore:
         return self.get(ref).read_meta(kind)
 
     def get(self, ref: str) -> Artifact:
-        """Resolve a version, a unique version prefix, ``stage/version`` or an alias."""
+        """Resolve a version, a unique version prefix, ``stage/version`` or an alias (the one resolver of refs).
+
+        Each form has its own alphabet (hex digits; a stage name and a version; an alias name), so no ref
+        can name a path outside the root and an alias never shadows a version. ArtifactError otherwise.
+        """
         self._require_root()
-        alias = self._read_alias(ref)
-        if alias is not None:
-            ref = alias
+        if ALIAS_NAME.fullmatch(ref) and not VERSION_PREFIX.fullmatch(ref):
+            target = self.alias_target(ref)
+            if target is None:
+                raise ArtifactError(f"no artifact or alias {ref!r} in store {self.uri}")
+            ref = target
         if "/" in ref:
-            stage, version = ref.split("/", 1)
-            artifact = self._load(stage, version)
-            if artifact is None:
-                raise ArtifactError(f"no artifact {ref} in store {self.uri}")
-            return artifact
-        if len(ref) == _VERSION_CHARS:  # a whole version: look it up in each stage, no glob (fast reruns)
+            return self._get_exact(ref)
+        if not VERSION_PREFIX.fullmatch(ref):
+            raise ArtifactError(f"{ref!r} is not a version (16 hex digits), a version prefix, stage/version "
+                                "or an alias name")
+        if VERSION.fullmatch(ref):  # a whole version: look it up in each stage, no glob (fast reruns)
             matches = [(stage, ref) for stage in self._stages()]
         else:
             matches = [
@@ -620,6 +730,16 @@ class ArtifactStore:
             names = ", ".join(f"{a.stage}/{a.version}" for a in published)
             raise ArtifactError(f"version prefix {ref!r} is ambiguous: {names}")
         return published[0]
+
+    def _get_exact(self, ref: str) -> Artifact:
+        """The artifact ``stage/version`` (both parts checked against their alphabets)."""
+        stage, _, version = ref.partition("/")
+        if not STAGE_NAME.fullmatch(stage) or not VERSION.fullmatch(version):
+            raise ArtifactError(f"{ref!r} is not stage/version (a stage name, '/', 16 hex digits)")
+        artifact = self._load(stage, version)
+        if artifact is None:
+            raise ArtifactError(f"no artifact {ref} in store {self.uri}")
+        return artifact
 
     def lineage(self, ref: str) -> list[tuple[int, Artifact]]:
         """Walk the inputs of ``ref`` depth-first: (depth, artifact) pairs, ``ref`` itself first."""
@@ -639,24 +759,31 @@ class ArtifactStore:
         return walk
 
     def _alias_path(self, alias: str) -> str:
-        if not alias or "/" in alias or alias.startswith("."):
-            raise ArtifactError(f"invalid alias name {alias!r}")
+        _check_alias_name(alias)
         return f"{self.root}/{ALIASES}/{alias}.json"
 
-    def _read_alias(self, alias: str) -> str | None:
-        if "/" in alias or not alias:
-            return None
+    def alias_target(self, alias: str) -> str | None:
+        """``stage/version`` that ``alias`` points at, None when there is no such alias; ArtifactError
+        naming the alias file when it is unreadable or points at something that is not stage/version."""
         path = self._alias_path(alias)
         if not self.fs.exists(path):
             return None
         with self.fs.open(path, "rb") as f:
-            record = json.loads(f.read())
-        return f"{record['stage']}/{record['version']}"
+            blob = f.read()
+        try:
+            record = json.loads(blob)
+            stage, version = record["stage"], record["version"]
+        except (ValueError, TypeError, KeyError):
+            raise ArtifactError(f"{path}: corrupt alias file (expected JSON {{\"stage\": ..., \"version\": ...}})") from None
+        if not (isinstance(stage, str) and STAGE_NAME.fullmatch(stage)
+                and isinstance(version, str) and VERSION.fullmatch(version)):
+            raise ArtifactError(f"{path}: alias points at {stage!r}/{version!r}, not a stage name and a version")
+        return f"{stage}/{version}"
 
     def set_alias(self, alias: str, ref: str) -> Artifact:
         """Point ``alias`` (e.g. ``production``) at an existing artifact; returns that artifact."""
-        artifact = self.get(ref)
         path = self._alias_path(alias)
+        artifact = self.get(ref)
         blob = json.dumps({"stage": artifact.stage, "version": artifact.version}).encode()
         self.fs.makedirs(f"{self.root}/{ALIASES}", exist_ok=True)
         if self.is_local:
@@ -670,13 +797,26 @@ class ArtifactStore:
         return artifact
 
     def aliases(self) -> dict[str, str]:
-        """All aliases as {alias: 'stage/version'}."""
+        """All readable aliases as {alias: 'stage/version'} (see :meth:`aliases_with_broken`)."""
+        return self.aliases_with_broken()[0]
+
+    def aliases_with_broken(self) -> tuple[dict[str, str], list[tuple[str, str]]]:
+        """({alias: 'stage/version'}, [(alias file, why unreadable)]): one bad alias file hides no other."""
         self._require_root()
         folder = f"{self.root}/{ALIASES}"
         if not self.fs.exists(folder):
-            return {}
-        names = [p.rsplit("/", 1)[-1][: -len(".json")] for p in self.fs.glob(f"{folder}/*.json")]
-        return {name: target for name in sorted(names) if (target := self._read_alias(name))}
+            return {}, []
+        found, broken = {}, []
+        for path in sorted(self.fs.glob(f"{folder}/*.json")):
+            name = path.rsplit("/", 1)[-1][: -len(".json")]
+            try:
+                target = self.alias_target(name)
+            except ArtifactError as exc:
+                broken.append((path, str(exc)))
+                continue
+            if target is not None:
+                found[name] = target
+        return found, broken
 
     def scratch_dir(self, stage: str, key: str) -> str:
         """A local, mutable work folder (checkpoints for resume); never an artifact."""

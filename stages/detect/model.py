@@ -10,6 +10,7 @@ import torch
 
 from stages.core.errors import InputError
 from stages.core.store import Artifact
+from stages.core.weights import load_weights
 from stages.detect.base import ScanDetections
 from stages.detect.config import TrainDetectorParams
 from stages.detect.decode import decode_maps
@@ -63,6 +64,5 @@ def load_detector(artifact: Artifact, device: str = "cpu") -> LearnedDetector:
     """The detector of a `train-detector` or `finetune-detector` artifact, on `device`, in eval mode."""
     if artifact.stage not in DETECTOR_STAGES or MODEL_FILE not in artifact.files:
         raise InputError(f"{artifact.version} is a {artifact.stage!r} artifact, not a trained detector")
-    with artifact.open(MODEL_FILE) as f:
-        payload = torch.load(f, map_location="cpu", weights_only=False)
+    payload = load_weights(artifact, MODEL_FILE)
     return detector_from_payload(payload, device)

@@ -13,6 +13,7 @@ import torch
 from schemas.rangemap_spec import RangeMapSpec
 from stages.core.errors import InputError
 from stages.core.store import Artifact
+from stages.core.weights import load_weights
 from stages.spfnet.config import TrainParams
 from stages.spfnet.models import PointSPFNet, RangeSPFNet, build_model
 
@@ -41,8 +42,7 @@ def load_trained_model(artifact: Artifact, device: str = "cpu") -> TrainedModel:
     """The SPFNet of a `train` artifact, on `device`, in eval mode."""
     if artifact.stage != "train" or MODEL_FILE not in artifact.files:
         raise InputError(f"{artifact.version} is a {artifact.stage!r} artifact, not a trained SPFNet")
-    with artifact.open(MODEL_FILE) as f:
-        payload = torch.load(f, map_location="cpu", weights_only=False)
+    payload = load_weights(artifact, MODEL_FILE)
     params = TrainParams.model_validate(payload["params"])
     spec = RangeMapSpec.model_validate_json(payload["range_spec"])
     model = build_model(params.model, (spec.height, spec.width))

@@ -7,8 +7,6 @@ ground-truth tracks of a dataset's `boxes` tables -> model artifact (`forecaster
 
 from __future__ import annotations
 
-import io
-
 import torch
 from pydantic import Field
 
@@ -18,6 +16,7 @@ from stages.core.datasets import load_dataset
 from stages.core.errors import InputError
 from stages.core.sequences import read_sequences
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
+from stages.core.weights import load_weights
 from stages.trajectories.examples import gt_examples
 from stages.trajectories.lstm import (
     LSTMConfig,
@@ -94,4 +93,4 @@ def load_forecaster(store: ArtifactStore, model_version: str) -> TrajectoryLSTM:
     art = store.get(model_version)
     if MODEL_FILE not in art.files:
         raise InputError(f"artifact {art.stage}/{art.version} has no {MODEL_FILE}")
-    return load_model(torch.load(io.BytesIO(art.read_bytes(MODEL_FILE)), weights_only=False))
+    return load_model(load_weights(art, MODEL_FILE))
