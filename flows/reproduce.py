@@ -113,9 +113,8 @@ class ReproduceConfig(StageParams):
     forecast_then_detect: tuple[str, ...] = ("identity", "gt-ego", "sceneflow")
     """Baselines (of ``baselines``) whose forecasts also feed forecast-then-detect, besides SPFNet."""
     detection_eval: DetectionEvalParams = DetectionEvalParams()
-    """The ground area (sensor frame) and visibility rule of the AP table; every detector is scored on it."""
-    tracking_max_range: float = 50.0
-    """Tracking evaluation: boxes farther than this from the sensor (m) are not scored."""
+    """The ground area (sensor frame) and visibility rule of the AP table and of the tracking table: every
+    detector and every tracker is scored on it."""
     clustering_forecasters: tuple[str, ...] | None = None
     """With a learned headline detector, the scan forecasters (labels, e.g. ``SPFNet``) whose clustering
     rows are kept too (None: all)."""
@@ -141,6 +140,11 @@ class ReproduceConfig(StageParams):
             out_dir=out_dir,
             dask_address=dask_address,
         )
+
+    def tracking_eval_params(self) -> TrackingEvalParams:
+        """The tracking evaluation on the AP table's area and visibility rule."""
+        area = self.detection_eval
+        return TrackingEvalParams(x_range=area.x_range, y_range=area.y_range, min_points=area.min_points)
 
     def train_params(self) -> TrainParams:
         return train_preset(self.train, **({"epochs": self.epochs} if self.epochs else {}))
@@ -284,7 +288,7 @@ def run_pipeline(
         evaluate_trajectories_task, store, predictions, os.path.join(report_dir, "trajectories"),
     )
     tracking = call(
-        evaluate_tracking_task, store, TrackingEvalParams(max_range=config.tracking_max_range), test_set, tracks
+        evaluate_tracking_task, store, config.tracking_eval_params(), test_set, tracks
     )
     summary_params = SummaryParams(
         title=os.path.basename(report_dir), methods=methods, detector=", ".join(d.label for d in detectors)

@@ -78,6 +78,20 @@ def forecast_then_detect(
     return predictions, methods, found
 
 
+CONTROL_ROW = "tracker only: coasting over the forecast frames, no detections"
+
+
+def tracker_only(
+    store: str, dataset: str, detections: str, detector: DetectorSetup, track: TrackParams, call: Callable[..., Any],
+) -> tuple[dict[str, str], dict[str, TrajectoryMethod]]:
+    """The control of forecast-then-detect: the same tracker on the same real-scan detections, going on over
+    the N future frames with no detections, so its future is the tracker's own prediction."""
+    params = track.model_copy(update={"future_detections": "coast", "ego": "oracle", "detections": "artifact"})
+    name = f"{CONTROL_ROW} [{detector.label}]"
+    version = call(tracked_trajectories_task, store, params, dataset, detections, None, None)
+    return {name: version}, {name: TrajectoryMethod(row=CONTROL_ROW, pipeline="tracker only", detector=detector.label)}
+
+
 ORACLE_KEYS = {"S-LSTM": "S-LSTM(K=1)", "S-LSTM K=20": "S-LSTM(K=20)"}
 """Method names of the oracle-box rows that differ from the detect-then-forecast keys."""
 
@@ -136,6 +150,9 @@ def trajectory_pipelines(
             if k == "SPFNet" or setup.forecasters is None or k in setup.forecasters
         }
         made, rows, found = forecast_then_detect(store, test_set, detections, setup, track, fed, address, call)
+        predictions.update(made)
+        methods.update(rows)
+        made, rows = tracker_only(store, test_set, detections, setup, track, call)
         predictions.update(made)
         methods.update(rows)
         made, rows = detect_then_forecast(store, tracks, setup.label, lstm, stochastic, call)

@@ -38,6 +38,20 @@ def test_one_false_positive_between_two_hits() -> None:
     assert (result.num_gt, result.num_det) == (2, 3)
 
 
+@pytest.mark.parametrize("order", [[0, 1, 2], [0, 2, 1]])
+def test_tied_scores_count_together_as_the_devkit_does(order: list[int]) -> None:
+    # a 0.9 hit, then a hit and a false positive both at 0.5: the devkit counts every detection at
+    # score >= 0.5 at once -> curve points (1/2, 1) and (1, 2/3), whichever tied detection comes first;
+    # a point after each detection would give (1, 1) when the hit is listed first (AP 100)
+    dets = np.array([car_at(0), car_at(20), car_at(50)])[order]
+    scores = np.array([0.9, 0.5, 0.5])[order]
+    result = average_precision([frame([car_at(0), car_at(20)], dets, scores)], "Car", 0.7)
+    np.testing.assert_allclose(result.recall, [0.5, 1.0])
+    np.testing.assert_allclose(result.precision, [1.0, 2 / 3])
+    assert result.ap == pytest.approx(100 * (20 * 1.0 + 20 * 2 / 3) / 40)
+    assert result.num_det == 3
+
+
 def test_half_recall_at_full_precision_is_fifty() -> None:
     f = frame([car_at(0), car_at(20)], [car_at(0)], [0.9])
     assert average_precision([f], "Car", 0.7).ap == pytest.approx(50.0)

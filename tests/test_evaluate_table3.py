@@ -59,3 +59,22 @@ def test_two_detectors_under_one_forecaster_are_two_rows_with_their_own_numbers(
     table = table3_markdown(report, methods)
     assert "| forecast-then-detect | learned | SPF2 (ego: estimated) | 0.300 | - | 0.340 | - | 0.330 |" in table
     assert "| forecast-then-detect | clustering | SPF2 (ego: estimated) | 0.290 | - | 0.390 | - | 0.490 |" in table
+
+
+def test_matched_shares_and_the_tracker_only_control():
+    report = {"common_recall": 0.5, "methods": {
+        "spf2": {**_m(0.30, 0.50), "matched_share": [0.9, 0.456, 0.0]},
+        "control": {**_m(0.40, 0.60), "matched_share": [0.0, 0.0, 0.0]},
+        "cv": {**_m(0.35, 0.55), "matched_share": None},
+    }}
+    methods = {
+        "spf2": TrajectoryMethod(row="SPF2", pipeline="forecast-then-detect", detector="d", headline=True),
+        "control": TrajectoryMethod(row="tracker only", pipeline="tracker only", detector="d"),
+        "cv": TrajectoryMethod(row="CV", pipeline="detect-then-forecast", detector="d"),
+    }
+    table = table3_markdown(report, methods)
+    assert "| SPF2 | 0.300 | - | 0.500 | - | 0.900 | 90 46 0 |" in table
+    assert "| CV | 0.350 | - | 0.550 | - | 0.900 | - |" in table
+    # (0.40 - 0.30) / 0.40 = 25% lower than the control
+    assert "tracker-only control (tracker only: AADE 0.400 m), the forecasts' detections lower SPF2's AADE by 25%" in (
+        verdict(report, methods))

@@ -13,6 +13,7 @@ from stages.core.errors import InputError
 from stages.core.store import ArtifactStore
 from stages.evaluate.tracking_report import TrackingEvalParams, run_evaluate_tracking
 from stages.evaluate.trajectory_metrics import evaluate_trajectories
+from stages.evaluate.trajectory_report import matched_shares
 from stages.geometry.boxes import relative_pose
 from stages.track.stage import TrackParams, run_track
 from stages.trajectories.forecasters import tracked_future
@@ -126,8 +127,8 @@ def test_sequence_tracks_are_scored_by_the_tracking_evaluation(world):
     store, dataset, real, _ = world
     tracks = run_track(store, TRACK, dataset.version, real.version)
     oracle = run_track(store, TRACK.model_copy(update={"detections": "oracle"}), dataset.version)
-    art = run_evaluate_tracking(store, TrackingEvalParams(), dataset.version,
-                                {"exact": tracks.version, "oracle": oracle.version})
+    everywhere = TrackingEvalParams(x_range=(-1e3, 1e3), y_range=(-1e3, 1e3), min_points=0)
+    art = run_evaluate_tracking(store, everywhere, dataset.version, {"exact": tracks.version, "oracle": oracle.version})
     report = art.read_json("tracking_metrics.json")
     for name in ("exact", "oracle"):
         car = report["methods"][name]["Car"]
@@ -138,3 +139,40 @@ def test_sequence_tracks_are_scored_by_the_tracking_evaluation(world):
         assert mot["mota"] == pytest.approx(1 - 1 / 145) and mot["motp"] > 0.99
         assert car["samota"] > 0.95
     assert "| exact | Car |" in art.read_bytes("tracking.md").decode()
+    # the AP table's visibility rule: the toy scans hold no points, so every true box is ignored, and so is
+    # every tracker box on one; only the coasted box after car 5 left overlaps no true box and stays false
+    unseen = run_evaluate_tracking(store, everywhere.model_copy(update={"min_points": 5}), dataset.version,
+                                   {"exact": tracks.version}).read_json("tracking_metrics.json")
+    mot = unseen["methods"]["exact"]["Car"]["clear_mot"]
+    assert (mot["num_gt"], mot["fn"], mot["fp"]) == (0, 0, 1)
+    assert "fewer than 5 scan points ignored" in run_evaluate_tracking(
+        store, everywhere.model_copy(update={"min_points": 5}), dataset.version, {"exact": tracks.version}
+    ).read_bytes("tracking.md").decode()
+
+
+def empty_forecast_detections(store):
+    """A detector that finds nothing on any forecast scan."""
+    def build(w):
+        w.write_table("detections.parquet", detections_table(
+            "toy0", [], [], np.zeros((0, 7)), np.zeros(0), origin_frames=[], steps=[]))
+    return store.run_stage("detect", "toy", ToyParams(name="nothing", seed=0), [], build)
+
+
+def test_tracker_only_control_is_spf2_when_forecasts_add_nothing(world):
+    store, dataset, real, forecast = world
+    _, control, _ = spf2(store, dataset, real, future_detections="coast")
+    _, blind, _ = spf2(store, dataset, real, empty_forecast_detections(store), future_detections="forecasts",
+                       ego="oracle")
+    for column in ("x", "y"):
+        np.testing.assert_array_equal(control.read_table(PREDICTIONS_FILE).column(column).to_numpy(),
+                                      blind.read_table(PREDICTIONS_FILE).column(column).to_numpy())
+    assert matched_shares(store, control) == [0.0] * FUTURE
+    assert matched_shares(store, blind) == [0.0] * FUTURE
+    # perfect forecasts: every trajectory's position at every step is a matched detection, but a car that
+    # leaves the scene in the future (car 5 leaves at frame 25) has no detection to match there
+    _, perfect, _ = spf2(store, dataset, real, forecast, future_detections="forecasts", ego="oracle")
+    shares = matched_shares(store, perfect)
+    assert len(shares) == FUTURE and shares[0] == 1.0 and min(shares) > 0.7
+    past_only = run_forecast_tracks(store, TrajectoryForecastParams(forecaster="constant-velocity"),
+                                    run_track(store, TRACK, dataset.version, real.version).version)
+    assert matched_shares(store, past_only) is None

@@ -9,7 +9,10 @@ Protocol, per class and IoU threshold:
    IoU when it is above the threshold (strictly, as KITTI), valid boxes before ignored ones. A
    detection matched to an ignored box is ignored; an unmatched one is a false positive.
 3. Over all frames, the non-ignored detections sorted by score give the precision/recall curve
-   (recall = true positives / valid true boxes). AP|R40 is the mean over the 40 recall positions
+   (recall = true positives / valid true boxes), one point per distinct score: detections of equal
+   score are counted together, as the KITTI devkit counts every detection at or above a score
+   threshold (taking a point after each detection of a tie group would make AP depend on the order
+   of equal scores). AP|R40 is the mean over the 40 recall positions
    r = 1/40 .. 1 of the interpolated precision max{precision at recall >= r} (0 where recall never
    reaches r), in percent (Simonelli et al. 2019, the KITTI benchmark since 2019).
 
@@ -106,8 +109,10 @@ def average_precision(frames: Sequence[FrameBoxes], category: str, threshold: fl
     keep = outcome >= 0
     score, outcome = score[keep], outcome[keep]
     order = np.argsort(-score, kind="stable")
-    tp = np.cumsum(outcome[order] == 1)
-    fp = np.cumsum(outcome[order] == 0)
+    ranked = score[order]
+    group_end = np.append(ranked[1:] != ranked[:-1], True)[: len(ranked)]
+    tp = np.cumsum(outcome[order] == 1)[group_end]
+    fp = np.cumsum(outcome[order] == 0)[group_end]
     recall = tp / max(num_gt, 1)
     precision = tp / np.maximum(tp + fp, 1)
     ap = r40_from_curve(recall, precision) if num_gt else float("nan")

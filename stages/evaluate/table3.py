@@ -14,7 +14,8 @@ from pydantic import Field
 
 from stages.core.config import StageParams
 
-Pipeline = Literal["forecast-then-detect", "detect-then-forecast", "oracle boxes"]
+Pipeline = Literal["forecast-then-detect", "detect-then-forecast", "tracker only", "oracle boxes"]
+"""``tracker only``: the control row, the same tracker coasting over the forecast frames with no detections."""
 
 
 class TrajectoryMethod(StageParams):
@@ -35,9 +36,15 @@ def _cell(value: float | None) -> str:
     return "-" if value is None else f"{value:.3f}"
 
 
+def _shares(shares: list[float] | None) -> str:
+    """Per-step matched shares as whole percents, steps 1..N separated by spaces ("-" when not tracked)."""
+    return "-" if shares is None else " ".join(f"{100 * v:.0f}" for v in shares)
+
+
 def table3_markdown(report: dict, methods: dict[str, TrajectoryMethod]) -> str:
     """Markdown table: one row per (detector, TrajectoryMethod.row): AADE / AFDE for K = 1 and 20, max
-    recall (K = 1). Two detectors under the same pipeline and forecaster are two rows."""
+    recall (K = 1), and for tracked futures the share of positions matched to a forecast detection per
+    step. Two detectors under the same pipeline and forecaster are two rows."""
     rows: dict[tuple[str, str], dict[int, dict]] = {}
     info: dict[tuple[str, str], TrajectoryMethod] = {}
     for name, method in methods.items():
@@ -48,8 +55,11 @@ def table3_markdown(report: dict, methods: dict[str, TrajectoryMethod]) -> str:
     lines = [
         f"AADE / AFDE in metres, integrated up to the common recall {report['common_recall']:.3f} of all methods.",
         "",
-        "| pipeline | detector | method | AADE K=1 | AADE K=20 | AFDE K=1 | AFDE K=20 | max recall |",
-        "|---|---|---|---:|---:|---:|---:|---:|",
+        ("Matched: for a tracked future, the % of its trajectories whose position at step 1, 2, ... N comes from a "
+         "detection on the forecast scan of that step (the rest is the tracker's own prediction)."),
+        "",
+        "| pipeline | detector | method | AADE K=1 | AADE K=20 | AFDE K=1 | AFDE K=20 | max recall | matched % by step |",
+        "|---|---|---|---:|---:|---:|---:|---:|---|",
     ]
     for key, by_k in rows.items():
         one, twenty = by_k.get(1, {}), by_k.get(20, {})
@@ -57,7 +67,7 @@ def table3_markdown(report: dict, methods: dict[str, TrajectoryMethod]) -> str:
         lines.append(
             f"| {info[key].pipeline} | {info[key].detector} | {info[key].row} | {_cell(one.get('aade'))} | "
             f"{_cell(twenty.get('aade'))} | {_cell(one.get('afde'))} | {_cell(twenty.get('afde'))} | "
-            f"{_cell(recall)} |"
+            f"{_cell(recall)} | {_shares((one or twenty).get('matched_share'))} |"
         )
     return "\n".join(lines)
 
@@ -95,5 +105,13 @@ def verdict(report: dict, methods: dict[str, TrajectoryMethod]) -> str:
             f"{score['aade']:.3f} m, AFDE {score['afde']:.3f} m), {winner}: {method.row} has AADE "
             f"{spf2['aade']:.3f} m ({abs(gain_ade):.0f}% {'lower' if gain_ade > 0 else 'higher'}) and AFDE "
             f"{spf2['afde']:.3f} m ({abs(gain_fde):.0f}% {'lower' if gain_fde > 0 else 'higher'})."
+        )
+    control = _best(report, methods, lambda m: m.pipeline == "tracker only" and m.detector == method.detector)
+    if control is not None:
+        rival, score = control
+        gain = 100.0 * (score["aade"] - spf2["aade"]) / score["aade"]
+        sentences.append(
+            f"Against the tracker-only control ({methods[rival].row}: AADE {score['aade']:.3f} m), the forecasts' "
+            f"detections {'lower' if gain > 0 else 'raise'} SPF2's AADE by {abs(gain):.0f}%."
         )
     return " ".join(sentences) or "No detect-then-forecast method to compare with."

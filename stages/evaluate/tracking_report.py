@@ -17,20 +17,23 @@ from pydantic import Field
 from schemas.meta import TrackingEvaluationMeta
 from schemas.trajectories import SEQUENCE_TRACKS_FILE
 from stages.core.config import StageParams
-from stages.core.datasets import load_dataset
 from stages.core.errors import InputError
-from stages.core.sequences import BoxSet, boxes_from_table, empty_boxes, read_sequences
+from stages.core.sequences import BoxSet, boxes_from_table, empty_boxes
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
+from stages.evaluate.detection_metrics import EvalArea, frame_boxes, in_area
+from stages.evaluate.detections import TruthSequence, load_truth
 from stages.evaluate.tracking_metrics import MIN_IOU, NUM_RECALLS, FrameBoxes, evaluate_tracking
+from stages.geometry.boxes import iou_3d
 
-CODE_VERSION = "1"
+CODE_VERSION = "2"
 STAGE = "evaluate-tracking"
 REPORT_FILE = "tracking_metrics.json"
 TABLE_FILE = "tracking.md"
 
 
 class TrackingEvalParams(StageParams):
-    """What is scored."""
+    """What is scored: the classes, the match rule, and the scoring area and visibility rule, which the
+    end-to-end flow sets to those of the AP table (one area for detection and tracking)."""
 
     categories: tuple[str, ...] = ("Car",)
     """Classes scored, each on its own."""
@@ -38,17 +41,39 @@ class TrackingEvalParams(StageParams):
     """Smallest 3D IoU of a match (AB3DMOT: 0.25)."""
     num_recalls: int = Field(NUM_RECALLS, ge=1)
     """Recall levels of sAMOTA / AMOTA / AMOTP."""
-    max_range: float | None = Field(None, gt=0.0)
-    """Ignore ground-truth and tracker boxes farther than this from the sensor (ground distance, m)."""
+    x_range: tuple[float, float] = (-40.0, 40.0)
+    """Ground area scored along x (sensor frame, metres), as DetectionEvalParams."""
+    y_range: tuple[float, float] = (-40.0, 40.0)
+    """Ground area scored along y (sensor frame, metres)."""
+    min_points: int = Field(5, ge=0)
+    """True boxes with fewer points of the real scan of their frame inside are ignored."""
 
 
-def frame_boxes(boxes: BoxSet, category: str, max_range: float | None) -> FrameBoxes:
-    """The boxes of one category (within ``max_range`` of the sensor when set) as FrameBoxes."""
-    keep = boxes.categories == category
-    if max_range is not None:
-        keep &= np.hypot(boxes.boxes[:, 0], boxes.boxes[:, 1]) <= max_range
-    sel = boxes.select(keep)
-    return FrameBoxes.of(sel.frames, sel.track_ids, sel.boxes, sel.scores)
+def scored_boxes(truth: TruthSequence, tracks: BoxSet, category: str, params: TrackingEvalParams
+                 ) -> tuple[FrameBoxes, FrameBoxes]:
+    """(true, tracker) boxes of one category and sequence that are scored, by the AP table's rule: true boxes
+    outside the area or with fewer than ``min_points`` points of their real scan are ignored, and so is a
+    tracker box that overlaps an ignored true box (3D IoU >= min_iou) and no scored one; tracker boxes
+    outside the area are dropped. A box is in the area by its centre (sensor frame of its frame)."""
+    area = EvalArea(x_range=params.x_range, y_range=params.y_range, min_points=params.min_points)
+    gt = truth.boxes.select(truth.boxes.categories == category)
+    tracks = tracks.select((tracks.categories == category) & in_area(tracks.boxes, area.x_range, area.y_range))
+    gt_keep = np.ones(len(gt.frames), bool)
+    track_keep = np.ones(len(tracks.frames), bool)
+    for frame in np.unique(gt.frames):
+        in_frame = np.flatnonzero(gt.frames == frame)
+        ignored = frame_boxes(gt.boxes[in_frame], gt.categories[in_frame], truth.points.get(int(frame), np.zeros((0, 3))),
+                              np.zeros((0, 7)), np.zeros(0, dtype=str), np.zeros(0), area).gt_ignored
+        gt_keep[in_frame] = ~ignored
+        mine = np.flatnonzero(tracks.frames == frame)
+        if ignored.any() and mine.size:
+            ious = iou_3d(tracks.boxes[mine], gt.boxes[in_frame])
+            on_ignored = (ious[:, ignored] >= params.min_iou).any(axis=1)
+            on_scored = (ious[:, ~ignored] >= params.min_iou).any(axis=1)
+            track_keep[mine] = ~(on_ignored & ~on_scored)
+    gt, tracks = gt.select(gt_keep), tracks.select(track_keep)
+    return (FrameBoxes.of(gt.frames, gt.track_ids, gt.boxes, gt.scores),
+            FrameBoxes.of(tracks.frames, tracks.track_ids, tracks.boxes, tracks.scores))
 
 
 def tracking_table(report: dict) -> str:
@@ -56,7 +81,8 @@ def tracking_table(report: dict) -> str:
     lines = [
         (
             f"3D IoU >= {report['min_iou']}; sAMOTA / AMOTA / AMOTP over {report['num_recalls']} recall "
-            "levels; MOTP = mean 3D IoU of matches."
+            f"levels; MOTP = mean 3D IoU of matches; area x {tuple(report['x_range'])}, y {tuple(report['y_range'])} m, "
+            f"true boxes with fewer than {report['min_points']} scan points ignored (the AP table's rule)."
         ),
         "",
         "| method | class | sAMOTA | AMOTA | AMOTP | MOTA | MOTP | IDSW | FP | FN | GT boxes |",
@@ -89,25 +115,20 @@ def run_evaluate_tracking(
         raise InputError("run_evaluate_tracking: no track artifacts given")
 
     def build(writer: ArtifactWriter) -> None:
-        sequences = read_sequences(load_dataset(store, dataset_version))
+        truth = load_truth(store, dataset_version)
         methods = {}
         for name, version in tracks.items():
             by_seq = _sequence_tracks(store.get(version))
             methods[name] = {
                 cat: evaluate_tracking(
-                    {
-                        seq.name: (
-                            frame_boxes(seq.boxes, cat, params.max_range),
-                            frame_boxes(by_seq.get(seq.name, empty_boxes()), cat, params.max_range),
-                        )
-                        for seq in sequences
-                    },
+                    {seq: scored_boxes(truth[seq], by_seq.get(seq, empty_boxes()), cat, params) for seq in truth},
                     params.min_iou,
                     params.num_recalls,
                 )
                 for cat in params.categories
             }
-        report = {"min_iou": params.min_iou, "num_recalls": params.num_recalls, "methods": methods}
+        report = {"min_iou": params.min_iou, "num_recalls": params.num_recalls, "x_range": list(params.x_range),
+                  "y_range": list(params.y_range), "min_points": params.min_points, "methods": methods}
         writer.write_json(REPORT_FILE, report)
         writer.write_bytes(TABLE_FILE, tracking_table(report).encode())
         writer.write_meta(TrackingEvaluationMeta(methods=tracks))

@@ -6,6 +6,7 @@ import io
 import json
 from pathlib import Path
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -14,12 +15,12 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from schemas.manifest import FileEntry
 from schemas.meta import TrajectoryEvaluationMeta
-from schemas.trajectories import GROUND_TRUTH_FILE, PREDICTIONS_FILE
+from schemas.trajectories import FUTURE_TRACKS_FILE, GROUND_TRUTH_FILE, PAST_TRACKS_FILE, PREDICTIONS_FILE
 from stages.core.errors import InputError
 from stages.core.store import Artifact, ArtifactStore
 from stages.evaluate.trajectory_metrics import evaluate_trajectories
 
-CODE_VERSION = "1"
+CODE_VERSION = "2"
 STAGE = "evaluate-trajectories"
 REPORT_FILE = "trajectory_metrics.json"
 PLOT_FILE = "ade_over_recall.png"
@@ -130,6 +131,22 @@ def _file_entry(art: Artifact, file_name: str) -> FileEntry:
     return next(entry for entry in art.manifest.files if entry.name == file_name)
 
 
+def matched_shares(store: ArtifactStore, predictions: Artifact) -> list[float] | None:
+    """Attribution of a forecast-then-detect method: per future step k = 1..N, the share of its trajectories
+    (the tracks alive at the origin) whose position at step k comes from a detection matched on the
+    forecast scan of step k, not from the tracker's own prediction. None for a method whose predictions
+    were not read off tracked future frames (detect-then-forecast)."""
+    tracks = next((a for a in map(store.get, predictions.inputs) if FUTURE_TRACKS_FILE in a.files), None)
+    if tracks is None:
+        return None
+    past = tracks.read_table(PAST_TRACKS_FILE, columns=["sample", "track_id", "step"])
+    alive = int(np.count_nonzero(past.column("step").to_numpy() == 0))
+    future = tracks.read_table(FUTURE_TRACKS_FILE, columns=["step", "observed"])
+    steps, observed = future.column("step").to_numpy(), future.column("observed").to_numpy(zero_copy_only=False)
+    num_steps = int(tracks.params["future"])
+    return [float(np.count_nonzero(observed[steps == k]) / alive) if alive else 0.0 for k in range(1, num_steps + 1)]
+
+
 def run_evaluate_trajectories(
     store: ArtifactStore, params: TrajectoryEvalParams, gt_version: str, pred_versions: dict[str, str]
 ) -> Artifact:
@@ -153,6 +170,8 @@ def run_evaluate_trajectories(
             params.max_ade,
             sources=sources,
         )
+        for name, art in pred_arts.items():
+            report["methods"][name]["matched_share"] = matched_shares(store, art)
         writer.write_json(REPORT_FILE, report)
         writer.write_bytes(PLOT_FILE, plot_ade_over_recall(report))
         writer.write_meta(

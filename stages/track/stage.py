@@ -94,10 +94,12 @@ class TrackParams(StageParams):
     boxes (needs kitti_calib_dir); also what the oracle then tracks."""
     kitti_names: dict[str, str] = Field(default_factory=dict)
     """Dataset sequence -> KITTI file stem; sequences not listed use their own name."""
-    future_detections: Literal["none", "forecasts", "observed"] = "none"
+    future_detections: Literal["none", "forecasts", "observed", "coast"] = "none"
     """Forecast-then-detect: also track the N future frames on detections of forecast scans
     ("forecasts": a detections artifact of forecast scans) or of the true future scans ("observed":
-    the detections at t0 + k, the perfect-forecast upper bound). "none": the M past frames only."""
+    the detections at t0 + k, the perfect-forecast upper bound); "coast": over the N future frames with
+    no detections at all, so the future is the tracker's own prediction (the "tracker only" control that
+    shows what forecast-then-detect adds over the tracker). "none": the M past frames only."""
     ego: Literal["oracle", "estimated"] = "oracle"
     """How future-frame detections reach the origin frame: ground-truth poses, or an ego artifact."""
     tracker: TrackerConfig = TrackerConfig()
@@ -291,6 +293,8 @@ def _future_source(
     store: ArtifactStore, params: TrackParams, forecast_version: str | None, ego_version: str | None, detections_of
 ):
     """(label, function (sequence, window) -> future detections in the origin frame) of forecast-then-detect."""
+    if params.future_detections == "coast":
+        return "future: none, the tracker coasts (tracker-only control)", lambda seq, window: empty_boxes()
     motions_of = lambda seq, window: None
     ego_label = "ego: oracle (ground-truth future poses)"
     if params.ego == "estimated":
@@ -376,7 +380,7 @@ def run_track(
         if forecast_detections_version is None:
             raise InputError("future_detections='forecasts' needs a detections artifact of forecast scans")
         inputs.append(forecast_detections_version)
-    if params.future_detections != "none" and params.ego == "estimated":
+    if params.future_detections in ("forecasts", "observed") and params.ego == "estimated":
         if ego_version is None:
             raise InputError("ego='estimated' needs an ego artifact version (stages.ego)")
         inputs.append(ego_version)
