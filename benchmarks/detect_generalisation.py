@@ -1,10 +1,12 @@
 """Does the `tiny` pillar detector generalise to an unseen drive? A handful of training variants at a
-stated CPU budget, scored on the test drive of the end-to-end `tiny` split.
+stated CPU budget, scored on a validation drive of the end-to-end `tiny` training split; the test drive
+is never touched (recipes are chosen on validation drives only).
 
     simulate (tiny preset, 6 drives x 60 frames, seed 0) -> ingest (tiny-32x512)
-    split as flows/reproduce.py does: the first drive by name is the test drive, 5 drives train
-    per variant: train-detector on the 5 training drives (its own val_fraction holds some of them out),
-        one torch thread, in this process; detect on the test drive's real scans
+    split as flows/reproduce.py does: the first drive by name is the test drive (left out here), of the 5
+        training drives the first by name is this study's choice drive, 4 drives train
+    per variant: train-detector on the 4 training drives (its own val_fraction holds some of them out
+        for its curve), one torch thread, in this process; detect on the choice drive's real scans
     AP|R40 BEV / 3D Car at IoU 0.5 and 0.7 in two areas: the detector's grid (x, y in [-25.6, 25.6] m)
         and the end-to-end report's area (x, y in [-40, 40] m, stages.evaluate.detection_report), true
         boxes with >= 5 scan points; the clustering detector scored alike for reference
@@ -50,7 +52,7 @@ from stages.simulate.config import preset_params
 from stages.simulate.stage import run_simulate
 
 RESULTS = Path(__file__).resolve().parent / "results" / "detect_generalisation.json"
-DRIVES, TEST_DRIVES, SEED = 6, 1, 0
+DRIVES, TEST_DRIVES, CHOICE_DRIVES, SEED = 6, 1, 1, 0
 BASE_AUGMENT = AugmentConfig(flip_y=True, rotation=0.0, scale=(0.95, 1.05))
 """The augmentation of the `tiny` preset before this study (mirror and scale only)."""
 AREAS = {"grid": EvalArea((-25.6, 25.6), (-25.6, 25.6), 5), "report": EvalArea((-40.0, 40.0), (-40.0, 40.0), 5)}
@@ -77,30 +79,32 @@ def _variant(epochs: int, val_fraction: float | None, rotation: float = 0.0, lr:
 
 
 VARIANTS: dict[str, tuple[str, Callable[[], TrainDetectorParams]]] = {
-    "base": ("pre-study tiny: 12 epochs, val 0.3 (3 drives learn), mirror + scale", _variant(12, 0.3)),
+    "base": ("pre-study tiny: 12 epochs, val 0.3, mirror + scale", _variant(12, 0.3)),
     "base-6ep": ("as base, 6 epochs", _variant(6, 0.3)),
-    "val20-5ep": ("val 0.2 (4 drives learn), 5 epochs, mirror + scale", _variant(5, 0.2)),
+    "val20-5ep": ("val 0.2, 5 epochs, mirror + scale", _variant(5, 0.2)),
     "val20-rot45-5ep": ("val 0.2, rotation +-pi/4, 5 epochs", _variant(5, 0.2, math.pi / 4)),
     "val20-5ep-lr6e-3": ("val 0.2, 5 epochs, peak lr 6e-3", _variant(5, 0.2, lr=6e-3)),
     "val20-5ep-reg1": ("val 0.2, 5 epochs, regression weight 1.0 (was 0.25)", _variant(5, 0.2, regression_weight=1.0)),
     "val20-9ep": ("val 0.2, 9 epochs (the base's 1,080 steps)", _variant(9, 0.2)),
-    "all5-5ep": ("all 5 drives learn (every 10th frame validates), 5 epochs", _variant(5, None)),
+    "all-5ep": ("every training drive learns (every 10th frame validates), 5 epochs", _variant(5, None)),
     "grid40-val20-5ep": ("val 0.2, 5 epochs, grid x, y in [-40, 40] m at 0.5 m pillars (160 x 160)",
                          _variant(5, 0.2, grid=GRID_40)),
 }
 
 
 def dataset(root: str, store: ArtifactStore) -> tuple[str, str, list[str], list[str]]:
-    """(train subset, test subset, train names, test names) of the 6 simulated tiny drives."""
+    """(train subset, choice subset, train names, choice names) of the 6 simulated tiny drives: the
+    end-to-end split's training drives, the first of them held out to choose on (the test drive unused)."""
     raw = f"{root}/raw"
     if not os.path.isdir(raw):
         sim = preset_params("tiny", SEED).model_copy(update={"drives": DRIVES})
         run_simulate(sim, raw, n_workers=1, processes=False)
     full = run_ingest(store, IngestParams(source="kitti-raw", path=raw, preset="tiny-32x512", processes=False))
-    train_names, test_names = split_names(full.read_meta(DatasetMeta).sequence_names, TEST_DRIVES)
+    split_train, _ = split_names(full.read_meta(DatasetMeta).sequence_names, TEST_DRIVES)
+    train_names, choice_names = split_names(split_train, CHOICE_DRIVES)
     train = run_subset(store, full.version, train_names, "train").version
-    test = run_subset(store, full.version, test_names, "test").version
-    return train, test, train_names, test_names
+    choice = run_subset(store, full.version, choice_names, "choice").version
+    return train, choice, train_names, choice_names
 
 
 def car_ap(store: ArtifactStore, detections: str) -> dict[str, float]:
@@ -121,8 +125,8 @@ def curve(store: ArtifactStore, model: str) -> list[dict[str, float]]:
     return [{k: round(float(r[k]), 4) for k in ("epoch", "global_step", "train_loss", "val_loss")} for r in rows]
 
 
-def run_variant(store: ArtifactStore, name: str, train: str, test: str) -> dict:
-    """Train one variant (timed), detect on the test drive and score it."""
+def run_variant(store: ArtifactStore, name: str, train: str, choice: str) -> dict:
+    """Train one variant (timed), detect on the choice drive and score it."""
     description, make = VARIANTS[name]
     params = make()
     load_before = os.getloadavg()[0]
@@ -132,7 +136,7 @@ def run_variant(store: ArtifactStore, name: str, train: str, test: str) -> dict:
     wall = time.monotonic() - wall
     cpu_s = (after.ru_utime - cpu.ru_utime) + (after.ru_stime - cpu.ru_stime)
     metrics = store.get(model).read_json("metrics.json")
-    detections = run_detect(store, DetectParams(processes=False, device="cpu"), model, test).version
+    detections = run_detect(store, DetectParams(processes=False, device="cpu"), model, choice).version
     result = {
         "description": description, "model": model, "steps": metrics["steps"],
         "train_scans": metrics["train_scans"], "train_sequences": metrics["train_sequences"],
@@ -156,18 +160,18 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as scratch:
         root = args.store or scratch
         store = ArtifactStore(f"{root}/store")
-        train, test, train_names, test_names = dataset(root, store)
+        train, choice, train_names, choice_names = dataset(root, store)
         results["conditions"] = {
             "simulate": f"tiny preset, {DRIVES} drives x 60 frames, seed {SEED}; ingest tiny-32x512",
-            "split": {"train": train_names, "test": test_names},
+            "split": {"train": train_names, "choice (validation)": choice_names, "test": "not used"},
             "training": "run_train_detector in this process, torch.set_num_threads(1), OMP_NUM_THREADS=1, CPU",
             "areas": {k: {"x": a.x_range, "y": a.y_range, "min_points": a.min_points} for k, a in AREAS.items()},
             "machine": f"{os.cpu_count()} cores, shared (see each variant's load)",
         }
-        clustering = run_detect(store, DetectParams(processes=False), "clustering", test).version
+        clustering = run_detect(store, DetectParams(processes=False), "clustering", choice).version
         results["clustering"] = car_ap(store, clustering)
         for name in args.variants:
-            results["variants"][name] = run_variant(store, name, train, test)
+            results["variants"][name] = run_variant(store, name, train, choice)
             RESULTS.parent.mkdir(parents=True, exist_ok=True)
             RESULTS.write_text(json.dumps(results, indent=2) + "\n")
     print(json.dumps({k: v["ap"] for k, v in results["variants"].items()}, indent=2))

@@ -4,12 +4,17 @@ Bad input never prints a traceback: every ``InputError``, ``ArtifactError``, pyd
 ``ValidationError`` or missing file raised by any command (also one added later) becomes one line
 ``error: ...`` on stderr and exit code 2, handled once here in :class:`OneLineErrors`. ``--debug``
 (or ``SPF2_DEBUG=1``) re-raises it with the traceback.
+
+Ctrl-C prints one line ``interrupted`` (exit code 130) and SIGTERM one line ``terminated`` (exit
+code 143), after the command has unwound: its child processes (torchrun and the training workers,
+Dask workers, a temporary Prefect server) are stopped (:mod:`stages.core.processes`).
 """
 
 from __future__ import annotations
 
 import logging
 import os
+import signal
 import sys
 from typing import Any
 
@@ -33,10 +38,12 @@ from flows.commands import (
     train,
 )
 from stages.core.errors import ArtifactError, InputError
+from stages.core.processes import EXIT_TERMINATED, Terminated, raise_on_sigterm
 
 USER_ERRORS = (InputError, ArtifactError, ValidationError, FileNotFoundError, NotADirectoryError, IsADirectoryError)
 """Errors caused by what the user gave (files, options, store contents), shown as one line."""
 EXIT_USER_ERROR = 2
+EXIT_INTERRUPTED = 130
 DEBUG_ENV = "SPF2_DEBUG"
 
 
@@ -83,6 +90,19 @@ class OneLineErrors(TyperGroup):
             click.echo(error_line(exc, _option_names(self)), err=True)
             sys.stderr.flush()
             raise typer.Exit(EXIT_USER_ERROR) from None
+        except KeyboardInterrupt:
+            _stop_quietly("interrupted", EXIT_INTERRUPTED)
+        except Terminated:
+            _stop_quietly("terminated", EXIT_TERMINATED)
+
+
+def _stop_quietly(line: str, code: int) -> None:
+    """Print `line` on stderr and exit with `code`, ignoring a second Ctrl-C or SIGTERM meanwhile."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    click.echo(line, err=True)
+    sys.stderr.flush()
+    raise typer.Exit(code) from None
 
 
 app = typer.Typer(
@@ -106,6 +126,7 @@ def main(
     debug: bool = typer.Option(False, "--debug", help=f"Show the traceback of an error (also {DEBUG_ENV}=1)."),
 ) -> None:
     """Log warnings (or everything with -v) to stderr; bad input is one line on stderr and exit code 2."""
+    raise_on_sigterm()
     logging.basicConfig(
         level=logging.INFO if verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s"
     )

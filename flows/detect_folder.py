@@ -10,19 +10,26 @@ detectors of the detect stage and the KITTI camera conversion of the track stage
         --> without:      OUT/detections.parquet (Velodyne frame; frame i = i-th scan in natural
             name order, sequence = DIR's name) and OUT/scans.json (frame -> file name)
 
-Every file is checked before anything is written, so bad input leaves OUT untouched.
+Every file is checked before anything is written, so bad input leaves OUT untouched: OUT must be a
+folder (or creatable as one) outside the artifact store, and every scan must be finite points within
+``max_range_m`` of the sensor (default 1000 m, as `spf2 ingest --max-range`). Each file is written
+to a temporary sibling of its own (unique name) and renamed into place, so two runs at once never
+leave a torn file.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import uuid
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
 
 from schemas.detections import DETECTIONS_FILE, detections_table
+from stages.core.config import DEFAULT_MAX_RANGE_M
 from stages.core.errors import InputError
 from stages.core.store import ArtifactStore
 from stages.detect.base import ScanDetections
@@ -30,20 +37,37 @@ from stages.detect.stage import build_detector, detect_scans, resolve_detector
 from stages.evaluate.detection_plots import detections_bev_png
 from stages.geometry.boxes import box_corners, wrap_angle
 from stages.ingest.folder import SCAN_SUFFIXES, read_scan_file, scan_files_in
+from stages.ingest.records import check_range
 from stages.track.kitti import KittiCalib, read_calib, velo_to_camera
 
 SCANS_INDEX = "scans.json"
 
 
-def read_scan_folder(folder: Path) -> tuple[list[Path], list[np.ndarray]]:
+def read_scan_folder(folder: Path, max_range_m: float = DEFAULT_MAX_RANGE_M) -> tuple[list[Path], list[np.ndarray]]:
     """The scan files of `folder` (natural order) and their points (K, 4); InputError naming the folder
-    when it holds none, or the file that cannot be read."""
+    when it holds none, or the file that cannot be read or has a point beyond `max_range_m` metres."""
     if not folder.is_dir():
         raise InputError(f"{folder}: not a folder of scans")
     files = scan_files_in(folder)
     if not files:
         raise InputError(f"{folder}: no scan files ({', '.join(SCAN_SUFFIXES)})")
-    return files, [read_scan_file(path) for path in files]
+    return files, [check_range(read_scan_file(path), max_range_m, str(path)) for path in files]
+
+
+def check_out_folder(out: Path, store: ArtifactStore) -> None:
+    """InputError naming `out` unless it is (or can be created as) a folder outside the store root:
+    published artifacts are write-once, and a file in the way would fail only after all the work."""
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: --out is an existing file, not a folder")
+    existing = next(p for p in out.absolute().parents if p.exists())
+    if not existing.is_dir():
+        raise InputError(f"{out}: --out cannot be created: {existing} is a file")
+    if not os.access(existing, os.W_OK):
+        raise InputError(f"{out}: --out cannot be written: {existing} is not writable")
+    if store.is_local:
+        root, target = Path(store.root).resolve(), out.resolve()
+        if target == root or root in target.parents:
+            raise InputError(f"{out}: --out is inside the artifact store {root}; write the results elsewhere")
 
 
 def image_box(boxes: np.ndarray, calib: KittiCalib) -> np.ndarray:
@@ -81,14 +105,15 @@ def scan_name(path: Path) -> str:
 
 
 def detect_folder(store: ArtifactStore, model: str, scans: Path, out: Path, calib_path: Path | None = None,
-                  batch_size: int = 4, plot: bool = False) -> list[Path]:
+                  batch_size: int = 4, plot: bool = False, max_range_m: float = DEFAULT_MAX_RANGE_M) -> list[Path]:
     """Detect objects in every scan of `scans` and write the results to `out` (and a bird's-eye-view
-    PNG per scan with `plot`); returns the files written."""
-    detector = build_detector(store, resolve_detector(store, model))
-    calib = read_calib(calib_path) if calib_path is not None else None
-    files, clouds = read_scan_folder(Path(scans))
-    found = detect_scans(detector, clouds, batch_size)
+    PNG per scan with `plot`); returns the files written. Every input is checked before the detector runs."""
     out = Path(out)
+    check_out_folder(out, store)
+    ref = resolve_detector(store, model)
+    calib = read_calib(calib_path) if calib_path is not None else None
+    files, clouds = read_scan_folder(Path(scans), max_range_m)
+    found = detect_scans(build_detector(store, ref), clouds, batch_size)
     out.mkdir(parents=True, exist_ok=True)
     written = []
     if plot:
@@ -110,15 +135,23 @@ def detect_folder(store: ArtifactStore, model: str, scans: Path, out: Path, cali
         [c for r in found for c in r.categories],
         np.concatenate([r.boxes for r in found]), np.concatenate([r.scores for r in found]),
     )
-    tmp = out / f".{DETECTIONS_FILE}.tmp"
-    pq.write_table(table, tmp)
-    os.replace(tmp, out / DETECTIONS_FILE)
+    _write_atomically(out / DETECTIONS_FILE, lambda tmp: pq.write_table(table, tmp))
     _write_bytes(out / SCANS_INDEX, json.dumps({str(i): p.name for i, p in enumerate(files)}, indent=1).encode())
     return [*written, out / DETECTIONS_FILE, out / SCANS_INDEX]
 
 
+def _write_atomically(path: Path, write: Callable[[Path], object]) -> None:
+    """Let `write` fill a temporary sibling of `path` with a name of its own (a concurrent run never
+    shares it), then rename it onto `path` in one step; the temporary file is removed on failure."""
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
 def _write_bytes(path: Path, data: bytes) -> None:
-    """Write `data` to `path` through a temporary sibling and a rename."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    """Write `data` to `path` atomically (see _write_atomically)."""
+    _write_atomically(path, lambda tmp: tmp.write_bytes(data))

@@ -14,7 +14,7 @@ from typing import TypeVar
 from prefect import flow
 
 from flows import DEFAULT_PRESET, DEFAULT_REPORTS, PRODUCTION_ALIAS
-from flows.reproduce import ReproduceConfig, publish_summary, resolve_setting, run_pipeline
+from flows.reproduce import ReproduceConfig, publish_summary, resolve_setting, run_seeded
 from flows.retrain import SUFFIX as RETRAIN_SUFFIX
 from flows.retrain import publish_decision, retrain_pipeline
 from flows.scaling import SUFFIX as SCALING_SUFFIX
@@ -49,7 +49,7 @@ def reproduce(
     Returns the artifact versions of every stage and the report folder.
     """
     run = resolve_setting(preset, config, store, raw_dir, out_dir)
-    return publish_summary(run, on_dask(dask_address, lambda address: run_pipeline(run, nproc, address)))
+    return publish_summary(run, on_dask(dask_address, lambda address: run_seeded(run, nproc, address)))
 
 
 @flow(name="spf2-scaling", log_prints=True)

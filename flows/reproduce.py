@@ -16,10 +16,10 @@ import os
 from collections.abc import Callable
 from typing import Annotated, Any, NamedTuple
 
-from pydantic import AfterValidator, field_validator
+from pydantic import AfterValidator, Field, field_validator
 
 from flows import DEFAULT_PRESET, DEFAULT_REPORTS
-from flows.spf2 import DetectorSetup, trajectory_pipelines
+from flows.spf2 import DetectorSetup, Forecasters, trajectory_pipelines
 from flows.tasks import (
     as_prefect_task,
     baseline_task,
@@ -32,6 +32,7 @@ from flows.tasks import (
     finetune_detector_task,
     forecast_task,
     ingest_task,
+    seeds_report_task,
     simulate_task,
     split_task,
     summary_report_task,
@@ -41,10 +42,13 @@ from flows.tasks import (
 )
 from stages.baselines.methods import FORECASTERS, LABELS
 from stages.core.config import DEFAULT_STORE, StageParams, pick_preset
-from stages.detect.config import FinetuneParams
+from stages.core.store import ArtifactStore
+from stages.core.threads import ThreadCounts, apply_threads
+from stages.detect.config import FinetuneParams, TrainDetectorParams
 from stages.detect.presets import get_preset as detector_preset
 from stages.evaluate.detection_report import DetectionEvalParams
 from stages.evaluate.scan_report import ScanEvalParams
+from stages.evaluate.seeds_report import SeedsReportParams
 from stages.evaluate.summary_report import SummaryParams
 from stages.evaluate.tracking_report import TrackingEvalParams
 from stages.geometry.rangemap import get_preset as range_preset
@@ -115,6 +119,15 @@ class ReproduceConfig(StageParams):
     detection_eval: DetectionEvalParams = DetectionEvalParams()
     """The ground area (sensor frame) and visibility rule of the AP table and of the tracking table: every
     detector and every tracker is scored on it."""
+    threads: ThreadCounts | None = None
+    """Thread counts of torch, numba and BLAS, set before any work and part of the trained models' versions
+    (stages.core.threads); None: each library's default (results then depend on the machine's core count)."""
+    seed: int = Field(0, ge=0)
+    """Seed of every seeded stage (SPFNet, the learned detector and its fine-tuning, the trajectory LSTMs):
+    seed 0 is each stage's own default."""
+    seeds: int = Field(1, ge=1)
+    """Training seeds run (``seed``, ``seed + 1``, ...); more than one puts every headline number on the
+    front page as mean ± std over them (stages.evaluate.seeds_report), each seed's page in ``seed-N/``."""
     clustering_forecasters: tuple[str, ...] | None = None
     """With a learned headline detector, the scan forecasters (labels, e.g. ``SPFNet``) whose clustering
     rows are kept too (None: all)."""
@@ -141,18 +154,39 @@ class ReproduceConfig(StageParams):
             dask_address=dask_address,
         )
 
+    def detector_params(self) -> TrainDetectorParams:
+        """The learned detector's training preset with the run's seed (call only with ``detector_preset`` set)."""
+        params = detector_preset(str(self.detector_preset))
+        return params.model_copy(update={"optim": params.optim.model_copy(update={"seed": params.optim.seed + self.seed})})
+
+    def finetune_params(self) -> FinetuneParams:
+        return self.finetune.model_copy(update={"seed": self.finetune.seed + self.seed})
+
+    def forecaster_params(self, past: int, future: int, stochastic: bool) -> TrainForecasterParams:
+        """A trajectory LSTM's training with the run's seed."""
+        params = TrainForecasterParams(past=past, future=future, stochastic=stochastic)
+        return params.model_copy(update={"train": params.train.model_copy(update={"seed": params.train.seed + self.seed})})
+
+    def with_seed(self, seed: int) -> ReproduceConfig:
+        """This setting as the one-seed run of ``seed``."""
+        return self.model_copy(update={"seed": seed, "seeds": 1})
+
     def tracking_eval_params(self) -> TrackingEvalParams:
         """The tracking evaluation on the AP table's area and visibility rule."""
         area = self.detection_eval
         return TrackingEvalParams(x_range=area.x_range, y_range=area.y_range, min_points=area.min_points)
 
+    def _spfnet(self, name: str) -> TrainParams:
+        """SPFNet training preset ``name`` with the run's epochs (when set) and seed."""
+        params = train_preset(name, **({"epochs": self.epochs} if self.epochs else {}))
+        return params.model_copy(update={"optim": params.optim.model_copy(update={"seed": params.optim.seed + self.seed})})
+
     def train_params(self) -> TrainParams:
-        return train_preset(self.train, **({"epochs": self.epochs} if self.epochs else {}))
+        return self._spfnet(self.train)
 
     def all_train_params(self) -> list[TrainParams]:
-        """The main and the extra training presets (epochs overridden alike); all must share the window."""
-        presets = [train_preset(name, **({"epochs": self.epochs} if self.epochs else {}))
-                   for name in (self.train, *self.extra_train)]
+        """The main and the extra training presets (epochs and seed alike); all must share the window."""
+        presets = [self._spfnet(name) for name in (self.train, *self.extra_train)]
         if any(p.window != presets[0].window for p in presets):
             raise ValueError(f"training presets {[p.preset for p in presets]} must share one window (M, N)")
         return presets
@@ -172,6 +206,8 @@ TINY_CLUSTERING = ReproduceConfig(
     horizons=(0.5,),
     emd_points=1024,
     eval_origin_stride=5,
+    threads=ThreadCounts(),
+    seeds=3,
 )
 TINY = variant(
     TINY_CLUSTERING, detector_preset="tiny", finetune=FinetuneParams(origin_stride=5),
@@ -221,9 +257,12 @@ def resolve_setting(
     preset: str, config: ReproduceConfig | None, store: str, raw_dir: str | None, out_dir: str, suffix: str = ""
 ) -> RunSetting:
     """The setting of a run: ``config`` or the preset's (an unknown preset is an InputError), ``raw_dir`` or
-    the store's folder of its drives, the report folder. Shared by the reproduce, scaling and retrain flows
-    and their cached reruns."""
+    the store's folder of its drives, the report folder; sets the config's thread counts (before any Dask
+    worker or training process starts). Shared by the reproduce, scaling and retrain flows and their cached
+    reruns."""
     config = config or pick_preset(PRESETS, preset, "reproduce")
+    if config.threads is not None:
+        apply_threads(config.threads)
     raw = raw_dir or raw_drives_dir(store, config.simulate)
     return RunSetting(preset, config, store, raw, raw_dir is None, os.path.join(out_dir, preset + suffix))
 
@@ -242,7 +281,8 @@ def run_pipeline(
     dataset = call(ingest_task, store, run.raw, config.range_map, address)
     train_set, test_set = call(split_task, store, dataset, config.test_sequences)
     all_params = config.all_train_params()
-    models = [call(train_task, store, params, train_set, nproc) for params in all_params]
+    torch_threads = config.threads.torch if config.threads else None
+    models = [call(train_task, store, params, train_set, nproc, torch_threads) for params in all_params]
     model, window = models[0], all_params[0].window
     labels = [f"SPFNet-RM ({p.preset})" if config.extra_train else None for p in all_params]
     forecasts = [call(forecast_task, store, m, test_set, address, label) for m, label in zip(models, labels, strict=True)]
@@ -253,24 +293,18 @@ def run_pipeline(
     forecasts += list(baselines.values())
     scan_eval = config.scan_eval_params(os.path.join(report_dir, "scans"), address)
     scans = call(evaluate_scans_task, store, forecasts, scan_eval)
-    lstm, stochastic = (
-        call(
-            train_forecaster_task,
-            store,
-            TrainForecasterParams(past=window.past, future=window.future, stochastic=flag),
-            train_set,
-        )
-        for flag in (False, True)
-    )
+    forecaster_params = tuple(config.forecaster_params(window.past, window.future, flag) for flag in (False, True))
+    lstm, stochastic = (call(train_forecaster_task, store, params, train_set) for params in forecaster_params)
     scan_forecasts = {"SPFNet": forecasts[0]} | {
         LABELS[m]: baselines[m] for m in config.forecast_then_detect if m in baselines
     }
     detectors = [DetectorSetup("clustering", "clustering", "clustering", headline=True)]
     pretrained_on_forecasts = {}
     if config.detector_preset:
-        pretrained = call(train_detector_task, store, detector_preset(config.detector_preset), train_set, nproc)
+        pretrained = call(train_detector_task, store, config.detector_params(), train_set, nproc, torch_threads)
         train_forecasts = call(forecast_task, store, model, train_set, address)
-        finetuned = call(finetune_detector_task, store, config.finetune, pretrained, train_forecasts, nproc)
+        finetuned = call(finetune_detector_task, store, config.finetune_params(), pretrained, train_forecasts, nproc,
+                         torch_threads)
         detectors = [
             DetectorSetup("learned, fine-tuned on forecasts", pretrained, finetuned, headline=True),
             DetectorSetup("clustering", "clustering", "clustering", forecasters=config.clustering_forecasters),
@@ -278,8 +312,9 @@ def run_pipeline(
         pretrained_on_forecasts = {"learned, pretrained: SPFNet forecasts": call(
             detect_task, store, pretrained, forecasts[0], address
         )}
+    gt_trained = Forecasters(lstm, stochastic, "trained on ground-truth tracks")
     predictions, methods, tracks, scored = trajectory_pipelines(
-        detectors, store, test_set, window, scan_forecasts, lstm, stochastic, address, call
+        detectors, store, (train_set, test_set), window, scan_forecasts, gt_trained, forecaster_params, address, call
     )
     detection_report = call(
         evaluate_detections_task, store, config.detection_eval, {**scored, **pretrained_on_forecasts}
@@ -316,6 +351,38 @@ def run_pipeline(
     }
 
 
+def run_seeded(
+    run: RunSetting, nproc: int, address: str | None, call: Callable[..., Any] = as_prefect_task
+) -> dict[str, object]:
+    """The reproduce flow's stage calls for each of the setting's seeds, and over them the front page.
+
+    One seed: :func:`run_pipeline` as it is. Several: each seed's run (only the seeded stages differ; the
+    rest is a cache hit after the first) with its report in ``<report_dir>/seed-N``, then the front page of
+    every headline number as mean ± std over the seeds at the top of ``report_dir``.
+    """
+    config = run.config
+    if config.seeds == 1:
+        return run_pipeline(run, nproc, address, call)
+    seeds = tuple(range(config.seed, config.seed + config.seeds))
+    per_seed = {
+        seed: run_pipeline(
+            run._replace(config=config.with_seed(seed), report_dir=os.path.join(run.report_dir, f"seed-{seed}")),
+            nproc, address, call,
+        )
+        for seed in seeds
+    }
+    first = per_seed[seeds[0]]
+    params = SeedsReportParams(
+        title=os.path.basename(run.report_dir), seeds=seeds,
+        methods=ArtifactStore(run.store).get(str(first["front_page"])).params["methods"],
+    )
+    evaluations = [{"scans": s["scan_report"], "trajectories": s["trajectory_report"],
+                    "detection": s["detection_report"], "tracking": s["tracking_report"]} for s in per_seed.values()]
+    front_page = call(seeds_report_task, run.store, params, evaluations, run.report_dir)
+    return {"seeds": {str(seed): summary for seed, summary in per_seed.items()}, "front_page": front_page,
+            "report_dir": run.report_dir}
+
+
 def cached_run(
     preset: str = DEFAULT_PRESET,
     config: ReproduceConfig | None = None,
@@ -330,7 +397,7 @@ def cached_run(
     built (the report files are exported again).
     """
     run = resolve_setting(preset, config, store, raw_dir, out_dir)
-    summary = cached_result(lambda call: run_pipeline(run, 1, None, call))
+    summary = cached_result(lambda call: run_seeded(run, 1, None, call))
     return None if summary is None else publish_summary(run, summary)
 
 

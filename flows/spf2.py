@@ -17,11 +17,19 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from flows.tasks import detect_task, ego_task, forecast_tracks_task, track_task, tracked_trajectories_task
+from flows.tasks import (
+    detect_task,
+    ego_task,
+    forecast_tracks_task,
+    track_task,
+    tracked_trajectories_task,
+    train_forecaster_on_tracks_task,
+)
 from stages.evaluate.table3 import TrajectoryMethod
 from stages.spfnet.config import WindowConfig
 from stages.track.stage import TrackParams
 from stages.trajectories.stage import detect_then_forecast_runs
+from stages.trajectories.train import TrainForecasterParams, TrainOnTracksParams
 
 TRUE_FUTURE = "true future scans"
 EGO_PROTOCOLS = ("estimated", "oracle")
@@ -96,26 +104,55 @@ ORACLE_KEYS = {"S-LSTM": "S-LSTM(K=1)", "S-LSTM K=20": "S-LSTM(K=20)"}
 """Method names of the oracle-box rows that differ from the detect-then-forecast keys."""
 
 
+@dataclass(frozen=True)
+class Forecasters:
+    """The learned detect-then-forecast forecasters (LSTM, stochastic LSTM model versions) and what they
+    learnt from, named in their rows (e.g. ``trained on ground-truth tracks``)."""
+
+    lstm: str
+    stochastic: str
+    trained_on: str
+
+
 def detect_then_forecast(
-    store: str, tracks: str, detector: str, lstm: str, stochastic: str, call: Callable[..., Any]
+    store: str, tracks: str, detector: str, learned: list[Forecasters], call: Callable[..., Any]
 ) -> tuple[dict[str, str], dict[str, TrajectoryMethod]]:
-    """CV, LSTM and stochastic LSTM (K = 1 and 20) on the tracks of a tracks artifact."""
+    """CV, and each pair of learned forecasters (LSTM and stochastic LSTM, K = 1 and 20), on the tracks of
+    a tracks artifact."""
     predictions, methods = {}, {}
-    for key, run in detect_then_forecast_runs(lstm, stochastic).items():
-        name = f"DtF {key} [{detector}]"
-        predictions[name] = call(forecast_tracks_task, store, run.params, tracks, run.model_version)
-        methods[name] = TrajectoryMethod(
-            row=key.removesuffix(" K=20"), pipeline="detect-then-forecast", detector=detector,
-            samples=run.params.num_samples,
-        )
+    for index, forecasters in enumerate(learned):
+        for key, run in detect_then_forecast_runs(forecasters.lstm, forecasters.stochastic).items():
+            if key == "CV" and index:
+                continue
+            label = key if key == "CV" else f"{key} ({forecasters.trained_on})"
+            name = f"DtF {label} [{detector}]"
+            predictions[name] = call(forecast_tracks_task, store, run.params, tracks, run.model_version)
+            methods[name] = TrajectoryMethod(
+                row=label.replace(" K=20", ""), pipeline="detect-then-forecast", detector=detector,
+                samples=run.params.num_samples,
+            )
     return predictions, methods
+
+
+def tracker_trained(
+    store: str, train_set: str, setup: DetectorSetup, track: TrackParams, params: tuple[TrainForecasterParams, ...],
+    address: str | None, call: Callable[..., Any],
+) -> Forecasters:
+    """The symmetric counterpart of fine-tuning the detector on forecasts: the LSTM and stochastic LSTM
+    (``params``, in that order) trained on this detector's and tracker's output over the training drives."""
+    detections = call(detect_task, store, setup.real, train_set, address)
+    tracks = call(track_task, store, track, train_set, detections)
+    lstm, stochastic = (
+        call(train_forecaster_on_tracks_task, store, TrainOnTracksParams(**p.model_dump()), tracks) for p in params
+    )
+    return Forecasters(lstm, stochastic, "trained on tracker output")
 
 
 def oracle_rows(
     store: str, oracle_tracks: str, lstm: str, stochastic: str, call: Callable[..., Any]
 ) -> tuple[dict[str, str], dict[str, TrajectoryMethod]]:
     """Detect-then-forecast on the tracks of ground-truth boxes: the labelled oracle upper bound of the
-    trajectory forecasters."""
+    trajectory forecasters (the ground-truth-trained ones)."""
     predictions, methods = {}, {}
     for key, run in detect_then_forecast_runs(lstm, stochastic).items():
         name = f"oracle-tracks+{ORACLE_KEYS.get(key, key)}"
@@ -128,15 +165,20 @@ def oracle_rows(
 
 
 def trajectory_pipelines(
-    detectors: list[DetectorSetup], store: str, test_set: str, window: WindowConfig, forecasts: dict[str, str],
-    lstm: str, stochastic: str, address: str | None, call: Callable[..., Any],
+    detectors: list[DetectorSetup], store: str, sets: tuple[str, str], window: WindowConfig, forecasts: dict[str, str],
+    gt_trained: Forecasters, on_tracks: tuple[TrainForecasterParams, ...], address: str | None,
+    call: Callable[..., Any],
 ) -> tuple[dict[str, str], dict[str, TrajectoryMethod], dict[str, str], dict[str, str]]:
     """Every trajectory method of Table 3 -> (trajectories versions, what each is, tracks for the tracking table).
 
-    Per detector setup, the same detector and tracker under forecast-then-detect (every scan
-    forecaster, both ego protocols) and detect-then-forecast; the oracle-box rows use the GT boxes.
-    Also returns the detections artifacts of the real scans and of SPFNet's forecasts (the AP table).
+    ``sets``: the (training, test) dataset versions. Per detector setup, the same detector and tracker under
+    forecast-then-detect (every scan forecaster, both ego protocols), the tracker-only control, and
+    detect-then-forecast with the forecasters trained on ground-truth tracks (``gt_trained``) and on that
+    detector's and tracker's output over the training drives (``on_tracks``: the LSTM and stochastic LSTM
+    training params); the oracle-box rows use the GT boxes. Also returns the detections artifacts of the
+    real scans and of SPFNet's forecasts (the AP table).
     """
+    train_set, test_set = sets
     track = TrackParams(past=window.past, future=window.future)
     predictions: dict[str, str] = {}
     methods: dict[str, TrajectoryMethod] = {}
@@ -155,14 +197,15 @@ def trajectory_pipelines(
         made, rows = tracker_only(store, test_set, detections, setup, track, call)
         predictions.update(made)
         methods.update(rows)
-        made, rows = detect_then_forecast(store, tracks, setup.label, lstm, stochastic, call)
+        learned = [gt_trained, tracker_trained(store, train_set, setup, track, on_tracks, address, call)]
+        made, rows = detect_then_forecast(store, tracks, setup.label, learned, call)
         predictions.update(made)
         methods.update(rows)
         tracking[f"{setup.label} + AB3DMOT-style tracker"] = tracks
         scored[f"{setup.label}: real scans"] = detections
         scored[f"{setup.label}: SPFNet forecasts"] = found["SPFNet"]
     oracle_tracks = call(track_task, store, track.model_copy(update={"detections": "oracle"}), test_set, None)
-    made, rows = oracle_rows(store, oracle_tracks, lstm, stochastic, call)
+    made, rows = oracle_rows(store, oracle_tracks, gt_trained.lstm, gt_trained.stochastic, call)
     predictions.update(made)
     methods.update(rows)
     tracking["ground-truth boxes (oracle)"] = oracle_tracks

@@ -30,6 +30,7 @@ from stages.evaluate.scaling_report import (
     single_method_cd,
 )
 from stages.evaluate.scan_report import ScanEvalParams, run_evaluate_scans
+from stages.evaluate.seeds_report import SeedsReportParams, run_evaluate_seeds
 from stages.evaluate.summary_report import SummaryParams, run_evaluate_summary
 from stages.evaluate.tracking_report import TrackingEvalParams, run_evaluate_tracking
 from stages.evaluate.trajectory_report import (
@@ -45,7 +46,12 @@ from stages.spfnet.stage import ScanForecastParams, run_forecast
 from stages.spfnet.train import run_train
 from stages.track.stage import TrackParams, run_track
 from stages.trajectories.stage import TrajectoryForecastParams, run_forecast_tracks
-from stages.trajectories.train import TrainForecasterParams, run_train_trajectory_forecaster
+from stages.trajectories.train import (
+    TrainForecasterParams,
+    TrainOnTracksParams,
+    run_train_trajectory_forecaster,
+    run_train_trajectory_forecaster_on_tracks,
+)
 
 if TYPE_CHECKING:
     from prefect import Task
@@ -118,9 +124,9 @@ def subsets_task(store_uri: str, dataset: str, test_sequences: int, drives: tupl
 # scan forecasting: SPFNet and the baselines
 
 
-def train_task(store_uri: str, params: TrainParams, dataset: str, nproc: int) -> str:
-    """SPFNet trained on a dataset (torchrun with ``nproc`` processes)."""
-    return run_train(ArtifactStore(store_uri), params, dataset, nproc=nproc).version
+def train_task(store_uri: str, params: TrainParams, dataset: str, nproc: int, threads: int | None = None) -> str:
+    """SPFNet trained on a dataset (torchrun with ``nproc`` processes of ``threads`` torch threads)."""
+    return run_train(ArtifactStore(store_uri), params, dataset, nproc=nproc, threads=threads).version
 
 
 def forecast_task(store_uri: str, model: str, dataset: str, dask_address: str | None, label: str | None = None) -> str:
@@ -143,14 +149,16 @@ def detect_task(store_uri: str, detector: str, scans: str, address: str | None) 
     return run_detect(ArtifactStore(store_uri), DetectParams(dask_address=address), detector, scans).version
 
 
-def train_detector_task(store_uri: str, params: TrainDetectorParams, dataset: str, nproc: int) -> str:
+def train_detector_task(store_uri: str, params: TrainDetectorParams, dataset: str, nproc: int,
+                        threads: int | None = None) -> str:
     """The learned detector trained on a dataset's real scans and true boxes."""
-    return run_train_detector(ArtifactStore(store_uri), params, dataset, nproc).version
+    return run_train_detector(ArtifactStore(store_uri), params, dataset, nproc, threads=threads).version
 
 
-def finetune_detector_task(store_uri: str, params: FinetuneParams, detector: str, forecasts: str, nproc: int) -> str:
+def finetune_detector_task(store_uri: str, params: FinetuneParams, detector: str, forecasts: str, nproc: int,
+                           threads: int | None = None) -> str:
     """The learned detector fine-tuned on forecast scans of its training drives and their true boxes."""
-    return run_finetune_detector(ArtifactStore(store_uri), params, detector, forecasts, nproc).version
+    return run_finetune_detector(ArtifactStore(store_uri), params, detector, forecasts, nproc, threads=threads).version
 
 
 def ego_task(store_uri: str, past: int, future: int, dataset: str, forecasts: str | None, address: str | None) -> str:
@@ -182,6 +190,12 @@ def forecast_tracks_task(store_uri: str, params: TrajectoryForecastParams, track
 def train_forecaster_task(store_uri: str, params: TrainForecasterParams, dataset: str) -> str:
     """An LSTM trajectory forecaster trained on a dataset's ground-truth tracks."""
     return run_train_trajectory_forecaster(ArtifactStore(store_uri), params, dataset).version
+
+
+def train_forecaster_on_tracks_task(store_uri: str, params: TrainOnTracksParams, tracks: str) -> str:
+    """An LSTM trajectory forecaster trained on the tracker's output (a tracks artifact of training drives),
+    ground-truth futures as targets."""
+    return run_train_trajectory_forecaster_on_tracks(ArtifactStore(store_uri), params, tracks).version
 
 
 # evaluation and reports
@@ -221,6 +235,14 @@ def summary_report_task(
     report = run_evaluate_summary(
         ArtifactStore(store_uri), params, scans, trajectories, tracking, models, detection
     )
+    report.export(out_dir)
+    return report.version
+
+
+def seeds_report_task(store_uri: str, params: SeedsReportParams, runs: list[dict[str, str]], out_dir: str) -> str:
+    """The front page over seeds (``README.md``: every headline number as mean ± std), copied to the top of
+    the run's report folder, above the per-seed folders."""
+    report = run_evaluate_seeds(ArtifactStore(store_uri), params, runs)
     report.export(out_dir)
     return report.version
 

@@ -1,6 +1,7 @@
 """The smallest end-to-end setting the flow tests run: 3 drives of 20 frames, 1 training epoch."""
 
 from flows.reproduce import ReproduceConfig
+from stages.core.threads import ThreadCounts
 
 SMALL = ReproduceConfig(
     simulate="tiny",
@@ -13,4 +14,5 @@ SMALL = ReproduceConfig(
     baselines=("identity", "gt-ego"),
     horizons=(0.5,),
     emd_points=256,
+    threads=ThreadCounts(),
 )

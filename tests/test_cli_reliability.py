@@ -129,7 +129,7 @@ def test_a_text_file_renamed_bin_is_refused_naming_the_file(tmp_path):
     result = run_spf2("ingest", "--source", "folder", "--path", folder, "--preset", "tiny-32x512", "--store", store)
     line = one_line_error(result)
     assert f"{folder / '000000.bin'}: " in line
-    assert "beyond the plausible range of 1000 m" in line or "denormal" in line
+    assert "a text file, not binary float32 points" in line
     assert not (store / "ingest").exists() or not any((store / "ingest").iterdir())
 
 

@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 from flow_config import SMALL
@@ -12,6 +16,8 @@ from flows.reproduce import PRESETS, cached_run
 from stages.core.errors import InputError
 from stages.core.store import ArtifactStore
 from stages.simulate.stage import raw_drives_dir
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +46,10 @@ def test_flow_publishes_every_stage_and_the_reports(run):
     # Table 3 analogue: SPF2 under both ego protocols, detect-then-forecast on the same tracker, verdict
     assert "| forecast-then-detect | clustering | SPF2: SPFNet forecasts (ego: estimated) |" in front
     assert "| forecast-then-detect | clustering | true future scans (ego: oracle) |" in front
-    assert "| detect-then-forecast | clustering | S-LSTM |" in front and "**Verdict.**" in front
+    assert "| detect-then-forecast | clustering | S-LSTM (trained on ground-truth tracks) |" in front
+    assert "| detect-then-forecast | clustering | S-LSTM (trained on tracker output) |" in front
+    assert "| tracker only | clustering | tracker only: coasting over the forecast frames, no detections |" in front
+    assert "**Verdict.**" in front and "tracker-only control" in front
     assert "| clustering + AB3DMOT-style tracker | Car |" in front
     assert any(name.startswith("SPF2: SPFNet forecasts (ego: estimated)") for name in metrics["methods"])
     lineage = {a.stage for _, a in store.lineage(summary["scan_report"])}
@@ -86,3 +95,25 @@ def test_a_cached_rerun_needs_no_prefect_and_no_dask(run, monkeypatch, tmp_path)
     fresh = tmp_path / "fresh"
     assert cached_run(preset="small", config=SMALL, store=str(fresh), raw_dir=raw, out_dir=str(tmp_path)) is None
     assert not fresh.exists() or ArtifactStore(str(fresh)).ls() == []
+
+
+def test_fresh_processes_give_the_same_bytes_and_seeds_a_spread(run, prefect_harness, tmp_path):
+    """The same setting run again in a fresh process (two seeds there) publishes every artifact of the first
+    run with the same version and byte-identical files, and over both seeds a front page of mean ± std."""
+    _, store_uri, _ = run
+    other = tmp_path / "store"
+    code = ("import sys; from flow_config import SMALL; from flows.reproduce import reproduce_or_reuse; "
+            "reproduce_or_reuse(preset='small', config=SMALL.model_copy(update={'seeds': 2}), store=sys.argv[1], "
+            "out_dir=sys.argv[2])")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "tests")])}
+    done = subprocess.run([sys.executable, "-c", code, str(other), str(tmp_path / "reports")], env=env, cwd=ROOT,
+                          capture_output=True, text=True, timeout=1800, check=False)
+    assert done.returncode == 0, done.stderr[-3000:]
+    again = {(a.stage, a.version): a for a in ArtifactStore(str(other)).ls()}
+    for artifact in ArtifactStore(store_uri).ls():
+        twin = again.get((artifact.stage, artifact.version))
+        assert twin is not None, f"{artifact.stage}/{artifact.version} not rebuilt with the same version"
+        assert twin.manifest.files == artifact.manifest.files, f"{artifact.stage}/{artifact.version} differs"
+    front = (tmp_path / "reports" / "small" / "README.md").read_text()
+    assert "end-to-end results over 2 training seeds (0, 1)" in front and " ± " in front
+    assert "[seed 1](seed-1/README.md)" in front and (tmp_path / "reports" / "small" / "seed-1" / "README.md").is_file()

@@ -10,7 +10,7 @@ import typer
 
 from flows.commands import given, stage_option
 from schemas.meta import DetectorModelMeta
-from stages.core.config import DEFAULT_STORE
+from stages.core.config import DEFAULT_MAX_RANGE_M, DEFAULT_STORE
 from stages.core.errors import InputError
 from stages.detect.config import FinetuneParams
 
@@ -32,14 +32,36 @@ def register(app: typer.Typer) -> None:
             "--format", help="kitti-object (needs --calib) or parquet; default kitti-object with --calib.")] = None,
         calib: Annotated[Path | None, typer.Option(
             help="KITTI calib (object/tracking file, or raw calib_velo_to_cam.txt beside calib_cam_to_cam.txt).")] = None,
-        batch_size: Annotated[int, typer.Option(help="Scans per forward pass of a learned detector.")] = 4,
+        batch_size: Annotated[int, typer.Option(help="Scans per forward pass of a learned detector (>= 1).")] = 4,
         plot: Annotated[bool, typer.Option(help="With --scans: also a bird's-eye-view PNG per scan.")] = False,
+        max_range: Annotated[float | None, typer.Option(
+            help=f"With --scans: refuse a scan with a point farther than this (m; default {DEFAULT_MAX_RANGE_M:g}).")] = None,
         store: Store = DEFAULT_STORE,
     ) -> None:
         """Detect objects. With --scans: one KITTI label file per scan (camera frame) or detections.parquet
-        (Velodyne frame) in --out. With --artifact: the last line is the detections artifact version."""
+        (Velodyne frame) in --out, outside the store. With --artifact: the last line is the detections
+        artifact version."""
         from stages.core.store import ArtifactStore
+        from stages.detect.stage import DetectParams
 
+        params = DetectParams(batch_size=batch_size)
+        if (scans is None) == (artifact is None):
+            raise InputError("give exactly one of --scans DIR (with --out) or --artifact VERSION")
+        if artifact is not None:
+            from stages.detect.stage import run_detect
+
+            folder_only = {"--out": out, "--format": format, "--calib": calib, "--plot": plot, "--max-range": max_range}
+            given_options = [name for name, value in folder_only.items() if value is not None and value is not False]
+            if given_options:
+                raise InputError(f"{', '.join(given_options)}: only used with --scans "
+                                 "(--artifact writes a detections artifact)")
+            result = run_detect(ArtifactStore(store), params, model, artifact)
+            from schemas.meta import DetectionsMeta
+
+            meta = result.read_meta(DetectionsMeta)
+            typer.echo(f"{meta.rows} boxes found by {meta.detector}")
+            typer.echo(result.version)
+            return
         chosen = format or ("kitti-object" if calib is not None else "parquet")
         if chosen not in FORMATS:
             raise InputError(f"--format must be one of {', '.join(FORMATS)}, got {chosen!r}")
@@ -47,23 +69,14 @@ def register(app: typer.Typer) -> None:
             raise InputError("--format kitti-object needs --calib FILE (the camera frame comes from it)")
         if chosen == "parquet" and calib is not None:
             raise InputError("--calib is only used by --format kitti-object")
-        if (scans is None) == (artifact is None):
-            raise InputError("give exactly one of --scans DIR (with --out) or --artifact VERSION")
-        if artifact is not None:
-            from stages.detect.stage import DetectParams, run_detect
-
-            result = run_detect(ArtifactStore(store), DetectParams(batch_size=batch_size), model, artifact)
-            from schemas.meta import DetectionsMeta
-
-            meta = result.read_meta(DetectionsMeta)
-            typer.echo(f"{meta.rows} boxes found by {meta.detector}")
-            typer.echo(result.version)
-            return
         if out is None:
             raise InputError("--scans needs --out DIR")
+        max_range_m = DEFAULT_MAX_RANGE_M if max_range is None else max_range
+        if not max_range_m > 0:
+            raise InputError(f"--max-range must be a positive number of metres, got {max_range_m:g}")
         from flows.detect_folder import detect_folder
 
-        written = detect_folder(ArtifactStore(store), model, scans, out, calib, batch_size, plot)
+        written = detect_folder(ArtifactStore(store), model, scans, out, calib, params.batch_size, plot, max_range_m)
         typer.echo(f"wrote {len(written)} files to {out}")
 
     @app.command("train-detector")

@@ -26,12 +26,18 @@ def register(app: typer.Typer) -> None:
         out: str = OUT,
         nproc: int = NPROC,
         dask_address: str = DASK_ADDRESS,
+        seeds: int | None = typer.Option(
+            None, help="Training seeds (each seeded stage run once per seed; front page as mean ± std); "
+                       "default: the preset's."),
     ) -> None:
         """Simulate, ingest, train, forecast, run baselines and evaluate; prints the report folder last."""
-        from flows.reproduce import reproduce_or_reuse
+        from flows.reproduce import PRESETS, reproduce_or_reuse, variant
+        from stages.core.config import pick_preset
 
+        config = None if seeds is None else variant(pick_preset(PRESETS, preset, "reproduce"), seeds=seeds)
         summary = reproduce_or_reuse(
-            preset=preset, store=store, raw_dir=raw_dir, out_dir=out, nproc=nproc, dask_address=dask_address
+            preset=preset, config=config, store=store, raw_dir=raw_dir, out_dir=out, nproc=nproc,
+            dask_address=dask_address,
         )
         typer.echo(json.dumps(summary, indent=2))
         typer.echo(summary["report_dir"])

@@ -5,6 +5,8 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import signal
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from typing import TYPE_CHECKING, TypeVar
 
@@ -47,11 +49,32 @@ def dask_client(address: str | None = None, n_workers: int | None = None, proces
     import dask
 
     workers = n_workers or max(1, os.cpu_count() or 1)
-    with dask.config.set(KEEP_GLIBC_MALLOC_DEFAULTS), LocalCluster(
-        n_workers=workers, threads_per_worker=1, processes=processes, dashboard_address=":0"
-    ) as cluster, Client(cluster) as client:
+    with dask.config.set(KEEP_GLIBC_MALLOC_DEFAULTS), _children_ignore_ctrl_c():
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=processes, dashboard_address=":0")
+    with cluster, Client(cluster) as client:
         log.info("started a local Dask cluster with %d workers", workers)
         yield client
+
+
+@contextlib.contextmanager
+def _children_ignore_ctrl_c() -> Iterator[None]:
+    """Ignore SIGINT in this process for the block, so the processes it starts ignore it for good.
+
+    Ctrl-C in a terminal signals every process of the foreground group, the LocalCluster's worker
+    processes too; each would print a traceback. They inherit an ignored SIGINT (Python keeps it
+    ignored at start-up), and this process, once the block ends, handles Ctrl-C and closes the
+    cluster, which stops them. A Ctrl-C while the cluster starts (a second or two) is lost. Nothing
+    changes outside the main thread, where Python cannot set signal handlers. Dying with this process
+    needs nothing more: Dask's worker processes exit when their parent's pipe closes, also on kill -9.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 class DaskParams(StageParams):

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from stages.core.errors import InputError
+from stages.core.textfile import read_text
 
 
 def parse_calib_file(path: str | Path) -> dict[str, np.ndarray]:
@@ -25,7 +26,7 @@ def parse_calib_file(path: str | Path) -> dict[str, np.ndarray]:
     if not path.is_file():
         raise InputError(f"{path}: calibration file not found")
     calib: dict[str, np.ndarray] = {}
-    for line_no, line in enumerate(path.read_text(errors="replace").splitlines(), start=1):
+    for line_no, line in enumerate(read_text(path).splitlines(), start=1):
         if not line.strip():
             continue
         key, sep, values = line.partition(":")

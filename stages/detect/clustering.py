@@ -6,7 +6,13 @@ of the paper, section 3.3). Per scan:
 1. ground removal: a RANSAC plane (open3d ``segment_plane``) through the points below the sensor;
    points within ``ground_distance`` of it (or under it) are ground, points higher than
    ``max_height`` above it (tree crowns, upper floors) are dropped as well;
-2. clustering: DBSCAN (open3d ``cluster_dbscan``) of the remaining points;
+2. clustering: DBSCAN (open3d ``cluster_dbscan``) of the remaining points. Its cost grows with the
+   number of points times their neighbours within ``eps``, i.e. with the square of the density: a
+   scan with more than ``max_points`` of them (a very dense or accumulated scan) is clustered on
+   one point per occupied voxel (the centroid, standing for the points it replaces), the voxel
+   edge starting at ``voxel`` and doubling until at most ``max_points`` remain. A 64-beam scan
+   (~120k points, ~20-60k of them above the ground) stays far below and is clustered point by
+   point; a 3-million-point scan then takes about 6 s and 0.6 GB, not minutes and 11 GB (README);
 3. box fitting: per cluster, the ground-plane rectangle of the search-based L-shape fit
    (Zhang et al. 2017, closeness criterion) or of the minimum-area fit, from the ground up to the
    highest point; the longer side is the length and sets the heading;
@@ -14,7 +20,7 @@ of the paper, section 3.3). Per scan:
    of that class; a box smaller than the class's typical size is grown to it on the side away
    from the sensor (the side a LiDAR cannot see). Everything else is not an object.
 
-The score grows with the number of points of the cluster: n / (n + score_points).
+The score grows with the number of scan points of the cluster: n / (n + score_points).
 """
 
 from __future__ import annotations
@@ -76,6 +82,10 @@ class ClusteringConfig(BaseModel):
     """Points higher than this above the ground (m) are dropped before clustering."""
     eps: float = Field(0.8, gt=0)
     """DBSCAN neighbourhood radius (m)."""
+    max_points: int = Field(100_000, ge=1)
+    """At most this many points are clustered; more non-ground points are thinned out to voxel centroids."""
+    voxel: float = Field(0.1, gt=0)
+    """Starting voxel edge (m) of the thinning-out above ``max_points``; doubled until few enough remain."""
     min_points: int = Field(5, ge=1)
     """DBSCAN core-point neighbourhood size; smaller clusters are noise."""
     fit: Literal["l-shape", "min-area"] = "l-shape"
@@ -122,6 +132,35 @@ def cluster_labels(points: np.ndarray, config: ClusteringConfig) -> np.ndarray:
         return np.zeros(0, np.int64)
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
     return np.asarray(cloud.cluster_dbscan(config.eps, config.min_points, print_progress=False), np.int64)
+
+
+def voxel_centroids(points: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
+    """One point per occupied cube of edge ``voxel`` (m) of points (P, 3): the centroids (V, 3) and how
+    many points each stands for (V,)."""
+    keys = np.floor(points / voxel).astype(np.int64)
+    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    centroids = np.stack([np.bincount(inverse, points[:, axis], len(counts)) for axis in range(3)], axis=1)
+    return centroids / counts[:, None], counts
+
+
+def thin_out(points: np.ndarray, config: ClusteringConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The points (Q, 3) to cluster, Q <= max_points, and how many scan points each stands for (Q,):
+    ``points`` themselves when few enough, else voxel centroids (voxel doubling from ``config.voxel``)."""
+    voxel = config.voxel
+    kept, counts = points, np.ones(len(points), np.int64)
+    while len(kept) > config.max_points:
+        kept, counts = voxel_centroids(points, voxel)
+        voxel *= 2.0
+    return kept, counts
+
+
+def cluster_members(labels: np.ndarray) -> list[np.ndarray]:
+    """Indices (ascending) of the points of each cluster 0, 1, ... of DBSCAN labels (P,); noise left out."""
+    count = int(labels.max()) + 1 if labels.size else 0
+    order = np.argsort(labels, kind="stable")
+    bounds = np.searchsorted(labels[order], np.arange(count + 1))
+    return [order[bounds[k] : bounds[k + 1]] for k in range(count)]
 
 
 def _projections(xy: np.ndarray, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -232,16 +271,15 @@ class ClusteringDetector:
         xyz = xyz[np.isfinite(xyz).all(axis=1) & (np.hypot(xyz[:, 0], xyz[:, 1]) <= cfg.max_range)]
         plane = ground_plane(xyz, cfg)
         height = height_above(xyz, plane)
-        objects = xyz[(height > cfg.ground_distance) & (height < cfg.max_height)]
-        labels = cluster_labels(objects, cfg)
+        objects, counts = thin_out(xyz[(height > cfg.ground_distance) & (height < cfg.max_height)], cfg)
         boxes, names, scores = [], [], []
-        for label in range(int(labels.max()) + 1 if labels.size else 0):
-            member = objects[labels == label]
-            found = box_cluster(member, plane, cfg)
+        for member in cluster_members(cluster_labels(objects, cfg)):
+            found = box_cluster(objects[member], plane, cfg)
             if found is not None:
                 boxes.append(found[0])
                 names.append(found[1])
-                scores.append(len(member) / (len(member) + cfg.score_points))
+                num_points = int(counts[member].sum())
+                scores.append(num_points / (num_points + cfg.score_points))
         return ScanDetections(
             boxes=np.array(boxes, np.float64).reshape(-1, 7),
             categories=names,

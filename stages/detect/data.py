@@ -8,15 +8,17 @@ scans of the chosen sequences are held in memory (12 bytes per point).
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import pyarrow.compute as pc
 import torch
 
 from schemas.forecasts import forecasts_arrays, shard_names
 from schemas.tables import spec_of
-from stages.core.datasets import load_dataset
+from stages.core.datasets import BOXES_FILE, DatasetView, load_dataset
 from stages.core.errors import InputError
 from stages.core.sequences import BoxSet, boxes_from_table, empty_boxes
 from stages.core.store import Artifact, ArtifactStore
@@ -74,6 +76,28 @@ def boxes_of_frame(boxes: BoxSet, frame: int) -> tuple[np.ndarray, np.ndarray]:
 def dataset_sequences(store: ArtifactStore, dataset_version: str) -> dict[str, Artifact]:
     """{sequence name: sequence artifact} of a ``dataset`` artifact."""
     return load_dataset(store, dataset_version).by_name()
+
+
+def box_counts(dataset: DatasetView) -> Counter[str]:
+    """Number of true boxes per category over every sequence of a dataset (reads one column)."""
+    counts: Counter[str] = Counter()
+    for sequence in dataset.sequences:
+        column = sequence.read_table(BOXES_FILE, columns=["category"]).column("category")
+        for entry in pc.value_counts(column).to_pylist():
+            counts[entry["values"]] += entry["counts"]
+    return counts
+
+
+def require_boxes(dataset: DatasetView, categories: Sequence[str]) -> None:
+    """InputError naming the dataset artifact when it holds no true box of `categories`: a detector
+    trained on it would learn that nothing is ever an object."""
+    counts = box_counts(dataset)
+    if not any(counts[name] for name in categories):
+        found = ", ".join(f"{n} {name}" for name, n in sorted(counts.items())) or "none at all"
+        raise InputError(
+            f"dataset {dataset.version}: no boxes of the detector's categories ({', '.join(categories)}) in its "
+            f"{len(dataset.sequences)} sequences (boxes: {found}); a detector needs a labelled dataset"
+        )
 
 
 def real_scans(sequence: Artifact, frame_stride: int = 1) -> list[LabelledScan]:

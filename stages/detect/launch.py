@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from stages.core.processes import die_with_parent
 from stages.core.store import ArtifactStore
 from stages.core.training.launch import parse_process_args, read_json_model
 from stages.detect.config import TrainingJob
@@ -9,7 +10,9 @@ from stages.detect.trainer import train_worker
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Parse the arguments `train.launch_job` passes and run `train_worker` in this process."""
+    """Parse the arguments `train.launch_job` passes and run `train_worker` in this process
+    (which dies with torchrun, its parent)."""
+    die_with_parent()
     args = parse_process_args(
         "one detector training process (started by torchrun)", argv, job="JSON file of the TrainingJob"
     )

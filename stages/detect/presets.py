@@ -6,12 +6,12 @@ at 0.16 m, PointPillars itself uses these bounds), 64 pillar channels, blocks of
 64/128/256 channels with strides 2/2/2, neck to stride 2 with 3 x 128 channels; rotated NMS at 0.1.
 `tiny`: a 51.2 x 51.2 m grid around the sensor at 0.4 m pillars (128 x 128), two small blocks, output
 cells of 0.8 m, batch 2, mirror and scale augmentation only, 12 epochs. It learns one drive's scene in
-504 steps (tests/test_detect_learns.py). Transfer to an unseen drive (benchmarks/detect_generalisation.py:
-the end-to-end `tiny` split, 6 simulated drives, seed 0, one thread, measured on a loaded machine):
-trained 1,080 steps on 3 drives it reaches AP|R40 BEV Car 82.0 at IoU 0.5 and 13.9 at 0.7 on the test
-drive inside its grid (clustering: 75.5 / 73.9), but 45.9 / 7.0 over the report's 80 x 80 m, where 66
-of the 156 true boxes lie outside the grid. 600-step variants (5 epochs on 4 drives; with rotation
-+-pi/4, or at twice the learning rate) reached only 6-30 at IoU 0.5 in the grid, so the 12 epochs stay.
+504 steps (tests/test_detect_learns.py). The 12 epochs were chosen by an earlier run of
+benchmarks/detect_generalisation.py that scored its variants on the end-to-end split's *test* drive
+(trained 1,080 steps on 3 drives: AP|R40 BEV Car 82.0 at IoU 0.5 in the grid; 600-step variants 6-30).
+A choice made on a test drive is not a result: the benchmark now scores its variants on a validation
+drive of the training split and leaves the test drive alone; the recipe stays until that rerun says
+otherwise.
 """
 
 from __future__ import annotations

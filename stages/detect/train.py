@@ -26,14 +26,17 @@ from stages.core.config import StageParams
 from stages.core.datasets import load_dataset
 from stages.core.errors import InputError
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter, compute_version
+from stages.core.threads import threads_key
 from stages.core.training.launch import (
     NodeLaunch,
     check_processes,
+    exclusive_workdir,
     follow_node0,
     run_torchrun,
     torchrun_command,
 )
 from stages.detect.config import FinetuneParams, TrainDetectorParams, TrainingJob
+from stages.detect.data import require_boxes
 from stages.detect.model import DETECTOR_STAGES
 from stages.detect.trainer import RESULT_DIR, RESULT_FILES, train_worker
 
@@ -45,16 +48,18 @@ TRAIN_STAGE, FINETUNE_STAGE = DETECTOR_STAGES
 
 def _launch(store: ArtifactStore, job: TrainingJob, workdir: str, nproc: int, node: NodeLaunch,
             threads: int | None) -> None:
-    """Train in this process (one process, one node) or under torchrun; raises if training fails."""
-    if nproc == 1 and node.nnodes == 1:
-        train_worker(store, job, workdir, threads)
-        return
-    job_file = os.path.join(workdir, "job.json")
-    with open(job_file, "w") as f:
-        f.write(job.model_dump_json())
-    args = ["--store", store.uri, "--job", job_file, "--workdir", workdir,
-            *(["--threads", str(threads)] if threads else [])]
-    run_torchrun(torchrun_command("stages.detect.launch", args, nproc, node))
+    """Train in this process (one process, one node) or under torchrun; raises if training fails.
+    Holds the work folder's lock (waits while another training runs in it)."""
+    with exclusive_workdir(workdir) as lock:
+        if nproc == 1 and node.nnodes == 1:
+            train_worker(store, job, workdir, threads)
+            return
+        job_file = os.path.join(workdir, "job.json")
+        with open(job_file, "w") as f:
+            f.write(job.model_dump_json())
+        args = ["--store", store.uri, "--job", job_file, "--workdir", workdir,
+                *(["--threads", str(threads)] if threads else [])]
+        run_torchrun(torchrun_command("stages.detect.launch", args, nproc, node), lock)
 
 
 def _publish(writer: ArtifactWriter, folder: str, job: TrainingJob) -> None:
@@ -77,10 +82,10 @@ def _publish(writer: ArtifactWriter, folder: str, job: TrainingJob) -> None:
 
 def _run(store: ArtifactStore, stage: str, job: TrainingJob, key_params: StageParams, inputs: list[str],
          nproc: int, node: NodeLaunch, threads: int | None) -> Artifact:
-    """Build (or reuse) the artifact of one training job."""
+    """Build (or reuse) the artifact of one training job (a torch thread count given is part of its version)."""
     check_processes(nproc, node, job.params.optim.batch_size, store.uri)
     if node.node_rank > 0:
-        version = compute_version(stage, CODE_VERSION, key_params, inputs)
+        version = compute_version(stage, CODE_VERSION, key_params, inputs, threads_key(threads))
         workdir = store.scratch_dir(stage, version)
         return follow_node0(store, stage, version, lambda: _launch(store, job, workdir, nproc, node, threads))
 
@@ -89,15 +94,17 @@ def _run(store: ArtifactStore, stage: str, job: TrainingJob, key_params: StagePa
         _launch(store, job, workdir, nproc, node, threads)
         _publish(writer, os.path.join(workdir, RESULT_DIR), job)
 
-    artifact = store.run_stage(stage, CODE_VERSION, key_params, inputs, build)
+    artifact = store.run_stage(stage, CODE_VERSION, key_params, inputs, build, extra_key=threads_key(threads))
     shutil.rmtree(store.scratch_dir(stage, artifact.version), ignore_errors=True)
     return artifact
 
 
 def run_train_detector(store: ArtifactStore, params: TrainDetectorParams, dataset_version: str, nproc: int = 1,
                        node: NodeLaunch | None = None, threads: int | None = None) -> Artifact:
-    """Train the detector on the real scans and true boxes of a dataset; returns the model artifact."""
+    """Train the detector on the real scans and true boxes of a dataset; returns the model artifact.
+    InputError naming the dataset, before any training, when it has no box of the detector's categories."""
     dataset = load_dataset(store, dataset_version)
+    require_boxes(dataset, params.model.categories)
     job = TrainingJob(params=params, dataset=dataset.version)
     return _run(store, TRAIN_STAGE, job, params, [dataset.version], nproc, node or NodeLaunch(), threads)
 

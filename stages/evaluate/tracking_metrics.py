@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from stages.core.errors import InputError
 from stages.geometry.boxes import check_boxes, iou_3d
 
 if TYPE_CHECKING:
@@ -139,7 +140,10 @@ def evaluate_tracking(
     ``sequences``: name -> (ground truth, tracker output), boxes in the same frame per frame index.
     Returns {"clear_mot": summary at no score threshold, "samota", "amota", "amotp",
     "curve": [(recall level, score threshold, sMOTA, MOTA, MOTP)] for the levels reached, "min_iou"}.
+    InputError unless 0 < min_iou <= 1 and num_recalls >= 1.
     """
+    if not 0.0 < min_iou <= 1.0 or num_recalls < 1:
+        raise InputError(f"min_iou must be in (0, 1] and num_recalls >= 1 (got {min_iou}, {num_recalls})")
     frames = [_frames(gt, hyp, min_iou) for gt, hyp in sequences.values()]
     base = [_accumulate(f, -np.inf) for f in frames]
     counts = _counts(base)

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from stages.core.errors import InputError
+from stages.core.textfile import read_text
 from stages.ingest.kitti_odometry import read_kitti_poses
 from stages.ingest.oxts import read_kitti_timestamps
 from stages.ingest.records import (
@@ -190,7 +191,7 @@ class FolderReader(SequenceReader):
         path = self.times_path
         if path is None:
             return np.arange(self.num_frames, dtype=np.float64) * DEFAULT_PERIOD_S
-        first = next((line for line in path.read_text().splitlines() if line.strip()), "")
+        first = next((line for line in read_text(path).splitlines() if line.strip()), "")
         is_datetime = "-" in first.strip()[1:] and ":" in first
         stamps = read_kitti_timestamps(path) if is_datetime else read_scalar_lines(path, "timestamp")
         self._check_count(len(stamps), path)

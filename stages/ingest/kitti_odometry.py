@@ -13,6 +13,7 @@ import numpy as np
 
 from stages.core.errors import InputError
 from stages.core.kitti_calib import parse_calib_file
+from stages.core.textfile import read_text
 from stages.geometry.poses import camera_poses_to_velo, transform_from_3x4
 from stages.ingest.records import (
     SequenceReader,
@@ -27,7 +28,7 @@ def read_kitti_poses(path: str | Path) -> np.ndarray:
     """Read a KITTI poses file (one row-major 3x4 matrix, 12 numbers, per line) -> (F,4,4) float64."""
     path = Path(path)
     rows = []
-    for line_no, line in enumerate(path.read_text().splitlines(), start=1):
+    for line_no, line in enumerate(read_text(path).splitlines(), start=1):
         if not line.strip():
             continue
         try:

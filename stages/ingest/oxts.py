@@ -9,6 +9,7 @@ import numpy as np
 
 from stages.core.errors import InputError
 from stages.core.kitti_calib import parse_calib_file
+from stages.core.textfile import read_text
 from stages.geometry.poses import OXTS_NUM_FIELDS, rigid_from_calib
 from stages.ingest.records import numbered_files
 
@@ -34,7 +35,7 @@ def read_oxts_file(path: str | Path) -> np.ndarray:
     path = Path(path)
     rows = [
         parse_oxts_line(line, str(path), i)
-        for i, line in enumerate(path.read_text().splitlines(), start=1)
+        for i, line in enumerate(read_text(path).splitlines(), start=1)
         if line.strip()
     ]
     if not rows:
@@ -51,7 +52,7 @@ def read_oxts_folder(folder: str | Path) -> np.ndarray:
     """Read every packet of `oxts/data` -> (F, 30) float64; InputError naming file and line if malformed."""
     rows = []
     for path in numbered_files(Path(folder), ".txt", "oxts"):
-        lines = [(i, line) for i, line in enumerate(path.read_text().splitlines(), start=1) if line.strip()]
+        lines = [(i, line) for i, line in enumerate(read_text(path).splitlines(), start=1) if line.strip()]
         if len(lines) != 1:
             raise InputError(f"{path}: expected one oxts packet line, found {len(lines)}")
         line_no, text = lines[0]
@@ -77,7 +78,7 @@ def read_kitti_timestamps(path: str | Path) -> np.ndarray:
         raise InputError(f"{path}: timestamps file is missing")
     values = [
         parse_kitti_datetime(line, str(path), i)
-        for i, line in enumerate(path.read_text().splitlines(), start=1)
+        for i, line in enumerate(read_text(path).splitlines(), start=1)
         if line.strip()
     ]
     if not values:

@@ -15,6 +15,7 @@ import numpy as np
 
 from stages.core.config import DEFAULT_MAX_RANGE_M
 from stages.core.errors import InputError
+from stages.core.textfile import read_text
 
 __all__ = ["DEFAULT_MAX_RANGE_M", "Boxes", "SequenceReader", "check_points", "check_range"]
 
@@ -162,10 +163,31 @@ def check_range(points: np.ndarray, max_range_m: float, source: str) -> np.ndarr
     )
 
 
+TEXT_BYTES = bytes(range(0x20, 0x7F)) + b"\t\n\r\x0b\x0c"
+"""Printable ASCII and whitespace: the bytes of a text file."""
+TEXT_PROBE_BYTES = 4096
+"""How much of a .bin file `looks_like_text` reads."""
+
+
+def looks_like_text(path: Path) -> bool:
+    """Whether the first TEXT_PROBE_BYTES bytes of `path` are all printable ASCII or whitespace.
+
+    Float32 points are not: 0.0 is four zero bytes, a negative value has a byte above 0x7f, and the
+    low bytes of a measured value are text bytes only by chance (about 0.4 each), so the 1024 values
+    of 256 points are never all text. Text of numbers (`1.0 2.0 ...`) reads as tiny but valid floats
+    (around 1e-9), which no other check catches.
+    """
+    with open(path, "rb") as f:
+        head = f.read(TEXT_PROBE_BYTES)
+    return bool(head) and not head.translate(None, TEXT_BYTES)
+
+
 def read_bin_scan(path: str | Path, num_fields: int = 4) -> np.ndarray:
     """Read a float32 scan file with `num_fields` values per point -> validated (K, 4) x y z intensity.
 
-    KITTI .bin has 4 fields (x y z intensity), nuScenes .pcd.bin has 5 (x y z intensity ring).
+    KITTI .bin has 4 fields (x y z intensity), nuScenes .pcd.bin has 5 (x y z intensity ring). A text
+    file (see `looks_like_text`) or a size that is not a whole number of points is an InputError
+    naming the file.
     """
     path = Path(path)
     point_bytes = 4 * num_fields
@@ -178,6 +200,8 @@ def read_bin_scan(path: str | Path, num_fields: int = 4) -> np.ndarray:
             f"{path}: size {size} bytes is not a multiple of the point size {point_bytes} "
             f"({num_fields} float32); truncated or wrong format"
         )
+    if looks_like_text(path):
+        raise InputError(f"{path}: a text file, not binary float32 points ({num_fields} per point)")
     data = np.fromfile(path, dtype=np.float32).reshape(-1, num_fields)
     return check_points(np.ascontiguousarray(data[:, :4]), str(path))
 
@@ -185,7 +209,7 @@ def read_bin_scan(path: str | Path, num_fields: int = 4) -> np.ndarray:
 def read_scalar_lines(path: Path, what: str) -> np.ndarray:
     """A text file with one float per non-empty line -> (N,) float64; InputError naming file and line."""
     values = []
-    for line_no, line in enumerate(path.read_text().splitlines(), start=1):
+    for line_no, line in enumerate(read_text(path).splitlines(), start=1):
         if not line.strip():
             continue
         try:

@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+from stages.core.processes import die_with_parent
 from stages.core.store import ArtifactStore
 from stages.core.training.launch import parse_process_args, read_json_model
 from stages.spfnet.config import TrainParams
@@ -13,7 +14,9 @@ from stages.spfnet.trainer import train_worker
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Parse the arguments `run_train` passes and run `train_worker` in this process."""
+    """Parse the arguments `run_train` passes and run `train_worker` in this process
+    (which dies with torchrun, its parent)."""
+    die_with_parent()
     args = parse_process_args(
         "one SPFNet training process (started by torchrun)", argv,
         dataset="dataset artifact version", params="JSON file of the TrainParams",

@@ -23,7 +23,14 @@ from schemas.meta import ModelMeta
 from schemas.rangemap_spec import RangeMapSpec
 from stages.core.datasets import load_dataset
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter, compute_version
-from stages.core.training.launch import NodeLaunch, check_processes, run_torchrun, torchrun_command
+from stages.core.threads import threads_key
+from stages.core.training.launch import (
+    NodeLaunch,
+    check_processes,
+    exclusive_workdir,
+    run_torchrun,
+    torchrun_command,
+)
 from stages.spfnet.config import TrainParams
 from stages.spfnet.trainer import RESULT_DIR, RESULT_FILES, train_worker
 
@@ -41,14 +48,16 @@ def _torchrun_command(store: ArtifactStore, dataset_version: str, params_file: s
 
 def _launch(store: ArtifactStore, dataset_version: str, params: TrainParams, workdir: str,
             nproc: int, node: NodeLaunch, threads: int | None) -> None:
-    """Train in this process (one process, one node) or under torchrun; raises if training fails."""
-    if nproc == 1 and node.nnodes == 1:
-        train_worker(store, dataset_version, params, workdir, threads)
-        return
-    params_file = os.path.join(workdir, "params.json")
-    with open(params_file, "w") as f:
-        f.write(params.model_dump_json())
-    run_torchrun(_torchrun_command(store, dataset_version, params_file, workdir, nproc, node, threads))
+    """Train in this process (one process, one node) or under torchrun; raises if training fails.
+    Holds the work folder's lock (waits while another training runs in it)."""
+    with exclusive_workdir(workdir) as lock:
+        if nproc == 1 and node.nnodes == 1:
+            train_worker(store, dataset_version, params, workdir, threads)
+            return
+        params_file = os.path.join(workdir, "params.json")
+        with open(params_file, "w") as f:
+            f.write(params.model_dump_json())
+        run_torchrun(_torchrun_command(store, dataset_version, params_file, workdir, nproc, node, threads), lock)
 
 
 def _publish_result(writer: ArtifactWriter, folder: str, params: TrainParams, spec: RangeMapSpec) -> None:
@@ -86,7 +95,8 @@ def run_train(
 
     nproc: processes on this node (one per GPU when there are GPUs). node: multi-node placement; on
     node_rank > 0 this trains and then waits for node 0 to publish the artifact in the shared store.
-    threads: torch threads per process (None: torch's default; torchrun's default is 1 per process).
+    threads: torch threads per process (None: torch's default; torchrun's default is 1 per process); a
+    count given is part of the version (stages.core.threads).
     """
     node = node or NodeLaunch()
     check_processes(nproc, node, params.optim.batch_size, store.uri)
@@ -100,7 +110,7 @@ def run_train(
         _launch(store, dataset_version, params, workdir, nproc, node, threads)
         _publish_result(writer, os.path.join(workdir, RESULT_DIR), params, dataset.spec)
 
-    artifact = store.run_stage(STAGE, CODE_VERSION, params, [dataset_version], build)
+    artifact = store.run_stage(STAGE, CODE_VERSION, params, [dataset_version], build, extra_key=threads_key(threads))
     shutil.rmtree(store.scratch_dir(STAGE, artifact.version), ignore_errors=True)
     return artifact
 
@@ -108,7 +118,7 @@ def run_train(
 def _follow(store: ArtifactStore, params: TrainParams, dataset_version: str, nproc: int, node: NodeLaunch,
             threads: int | None, timeout_s: float = 600.0) -> Artifact:
     """A non-zero node: run its torchrun processes, then wait for node 0's artifact."""
-    version = compute_version(STAGE, CODE_VERSION, params, [dataset_version], None)
+    version = compute_version(STAGE, CODE_VERSION, params, [dataset_version], threads_key(threads))
     if not store.exists(STAGE, version):
         _launch(store, dataset_version, params, store.scratch_dir(STAGE, version), nproc, node, threads)
     deadline = time.monotonic() + timeout_s

@@ -16,6 +16,7 @@ import numpy as np
 from stages.core.config import DEFAULT_MAX_RANGE_M
 from stages.core.errors import InputError
 from stages.core.kitti_calib import parse_calib_file
+from stages.core.textfile import read_text
 from stages.geometry.boxes import wrap_angle
 
 DETECTION_COLUMNS = 15
@@ -62,6 +63,25 @@ def _floats(values: list[str], path: Path, line: int, what: str) -> np.ndarray:
     if not np.isfinite(out).all():
         raise InputError(f"{path}:{line}: {what}: NaN or infinite value")
     return out
+
+
+def _check_integer(value: float, what: str, token: str, path: Path, line: int, minimum: int) -> None:
+    """InputError naming file and line unless `value` (parsed from `token`) is a whole number >= minimum."""
+    if value < minimum or value != int(value):
+        kind = "non-negative integer" if minimum == 0 else f"integer >= {minimum}"
+        raise InputError(f"{path}:{line}: {what} must be a {kind}, got {token}")
+
+
+def _check_box(size: np.ndarray, centre: np.ndarray, path: Path, line: int, max_range_m: float) -> None:
+    """InputError naming file and line unless the camera box size (h, w, l) is positive and both the
+    size and the centre (x, y, z) lie within `max_range_m` metres."""
+    if (size <= 0).any():
+        raise InputError(f"{path}:{line}: box size h, w, l must be positive, got {size.tolist()}")
+    if np.linalg.norm(centre) > max_range_m or (size > max_range_m).any():
+        raise InputError(
+            f"{path}:{line}: box centre {centre.tolist()} or size {size.tolist()} beyond the plausible "
+            f"range of {max_range_m:g} m"
+        )
 
 
 RAW_VELO_TO_CAM = "calib_velo_to_cam.txt"
@@ -124,7 +144,7 @@ def read_detections(path: str | Path, max_range_m: float = DEFAULT_MAX_RANGE_M) 
     """
     path = Path(path)
     rows, types = [], []
-    for num, raw in enumerate(path.read_text().splitlines(), start=1):
+    for num, raw in enumerate(read_text(path).splitlines(), start=1):
         if not raw.strip():
             continue
         parts = [p.strip() for p in raw.split(",")]
@@ -134,15 +154,8 @@ def read_detections(path: str | Path, max_range_m: float = DEFAULT_MAX_RANGE_M) 
                 f"(frame, type, x1, y1, x2, y2, score, h, w, l, x, y, z, ry, alpha), got {len(parts)}"
             )
         vals = _floats([parts[0]] + parts[2:], path, num, "detection")
-        if vals[0] < 0 or vals[0] != int(vals[0]):
-            raise InputError(f"{path}:{num}: frame must be a non-negative integer, got {parts[0]}")
-        if (vals[6:9] <= 0).any():
-            raise InputError(f"{path}:{num}: box size h, w, l must be positive, got {parts[7:10]}")
-        if np.linalg.norm(vals[9:12]) > max_range_m or (vals[6:9] > max_range_m).any():
-            raise InputError(
-                f"{path}:{num}: box centre {parts[10:13]} or size {parts[7:10]} beyond the plausible "
-                f"range of {max_range_m:g} m"
-            )
+        _check_integer(vals[0], "frame", parts[0], path, num, minimum=0)
+        _check_box(vals[6:9], vals[9:12], path, num, max_range_m)
         rows.append(vals)
         types.append(_type_name(parts[1], path, num))
     arr = np.array(rows).reshape(-1, DETECTION_COLUMNS - 1)
@@ -202,24 +215,41 @@ class KittiTracks:
     scores: np.ndarray
 
 
-def read_tracks(path: str | Path) -> KittiTracks:
+def read_tracks(path: str | Path, max_range_m: float = DEFAULT_MAX_RANGE_M) -> KittiTracks:
     """Read KITTI tracking labels (17 space-separated columns) or results (18, with score).
 
     Columns: frame id type truncated occluded alpha x1 y1 x2 y2 h w l x y z ry [score]. `DontCare`
-    rows (id -1) are skipped.
+    rows (id -1) are skipped. Refused (InputError naming file and line): a wrong or changing column
+    count (labels and results mixed), a non-number, a negative or fractional frame, a fractional
+    track id, a second row of the same (frame, track id), a non-positive box size, a box centre or
+    size beyond ``max_range_m`` metres.
     """
     path = Path(path)
     rows, types = [], []
-    for num, raw in enumerate(path.read_text().splitlines(), start=1):
+    first_line: dict[tuple[int, int], int] = {}  # (frame, track id) -> line it was first seen on
+    columns = None
+    for num, raw in enumerate(read_text(path).splitlines(), start=1):
         parts = raw.split()
         if not parts:
             continue
         if len(parts) not in (17, 18):
             raise InputError(f"{path}:{num}: expected 17 or 18 space-separated values, got {len(parts)}")
+        columns = columns or len(parts)
+        if len(parts) != columns:
+            raise InputError(f"{path}:{num}: {len(parts)} values but earlier lines have {columns} "
+                             "(labels have 17, results 18 with the score)")
         vals = _floats([parts[0], parts[1]] + parts[3:], path, num, "track")
         if parts[2] == "DontCare" or vals[1] < 0:
             continue
         # vals: frame id truncated occluded alpha x1 y1 x2 y2 h w l x y z ry [score]
+        _check_integer(vals[0], "frame", parts[0], path, num, minimum=0)
+        _check_integer(vals[1], "track id", parts[1], path, num, minimum=0)
+        _check_box(vals[9:12], vals[12:15], path, num, max_range_m)
+        key = (int(vals[0]), int(vals[1]))
+        if key in first_line:
+            raise InputError(f"{path}:{num}: frame {key[0]} has track id {key[1]} twice "
+                             f"(also on line {first_line[key]})")
+        first_line[key] = num
         score = vals[16] if vals.size == 17 else 1.0
         rows.append(np.r_[vals[:2], vals[5:9], vals[9:16], score])
         types.append(parts[2])

@@ -117,10 +117,16 @@ def variety_ade(
 
 
 def train_lstm(
-    past: np.ndarray, future: np.ndarray, config: LSTMConfig, train: TrainConfig
+    past: np.ndarray,
+    future: np.ndarray,
+    config: LSTMConfig,
+    train: TrainConfig,
+    val_mask: np.ndarray | None = None,
 ) -> tuple[TrajectoryLSTM, dict]:
-    """Train on GT examples past (E, M, 2), future (E, N, 2) metres -> (model, history dict).
+    """Train on examples past (E, M, 2), future (E, N, 2) metres -> (model, history dict).
 
+    `val_mask` (E,) bool: the validation examples (for example those of held-out drives); None holds
+    out a random `train.val_fraction` of the examples. The model of the last epoch is returned.
     History: per-epoch train ADE and validation ADE (best of `train_samples` for stochastic models).
     """
     if past.shape[0] < 2:
@@ -129,9 +135,16 @@ def train_lstm(
     gen = torch.Generator().manual_seed(train.seed)
     data_p = torch.as_tensor(past, dtype=torch.float32)
     data_f = torch.as_tensor(future, dtype=torch.float32)
-    perm = torch.randperm(data_p.shape[0], generator=gen)
-    num_val = round(train.val_fraction * data_p.shape[0])
-    val_idx, train_idx = perm[:num_val], perm[num_val:]
+    if val_mask is None:
+        perm = torch.randperm(data_p.shape[0], generator=gen)
+        num_val = round(train.val_fraction * data_p.shape[0])
+        val_idx, train_idx = perm[:num_val], perm[num_val:]
+    else:
+        val_idx = torch.as_tensor(np.flatnonzero(val_mask))
+        train_idx = torch.as_tensor(np.flatnonzero(~np.asarray(val_mask, bool)))
+        num_val = val_idx.numel()
+        if train_idx.numel() == 0:
+            raise ValueError("train_lstm: every example is a validation example")
     model = TrajectoryLSTM(config)
     opt = torch.optim.Adam(model.parameters(), lr=train.lr)
     draws = train.train_samples if config.noise_dim else 1

@@ -1,17 +1,21 @@
 """Starting training processes: in this process, or under torchrun on one node or many.
 
 Every trainer has a `launch` module (``python -m stages.<job>.launch``) that torchrun starts once
-per process; `torchrun_command` builds that command line and `run_torchrun` runs it.
+per process; `torchrun_command` builds that command line and `run_torchrun` runs it. torchrun and
+its workers die with the command that started them (`stages.core.processes`), and `exclusive_workdir`
+makes sure only one training at a time runs in a work folder.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import fcntl
 import logging
-import subprocess
+import os
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import TypeVar
 
@@ -19,7 +23,10 @@ import torch
 from pydantic import BaseModel
 
 from stages.core.errors import InputError
+from stages.core.processes import run_child
 from stages.core.store import Artifact, ArtifactStore
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -33,13 +40,17 @@ class NodeLaunch:
 
 
 def torchrun_command(module: str, args: list[str], nproc: int, node: NodeLaunch) -> list[str]:
-    """The torchrun command line that runs ``python -m module args`` in `nproc` processes on this node."""
+    """The torchrun command line that runs ``python -m module args`` in `nproc` processes on this node.
+
+    torchrun runs under ``python -m stages.core.processes``, so it dies with the process that starts it.
+    """
     if node.nnodes == 1:
         where = ["--standalone"]
     else:
         where = [f"--nnodes={node.nnodes}", f"--node_rank={node.node_rank}",
                  f"--master_addr={node.master_addr}", f"--master_port={node.master_port}"]
-    return [sys.executable, "-m", "torch.distributed.run", *where, f"--nproc_per_node={nproc}", "-m", module, *args]
+    return [sys.executable, "-m", "stages.core.processes", "torch.distributed.run", *where,
+            f"--nproc_per_node={nproc}", "-m", module, *args]
 
 
 ModelT = TypeVar("ModelT", bound=BaseModel)
@@ -69,11 +80,39 @@ def read_json_model(path: str, kind: type[ModelT]) -> ModelT:
         return kind.model_validate_json(f.read())
 
 
-def run_torchrun(command: list[str]) -> None:
-    """Run a torchrun command; RuntimeError naming it when it fails."""
-    completed = subprocess.run(command, check=False)
-    if completed.returncode != 0:
-        raise RuntimeError(f"torchrun training failed with exit code {completed.returncode}: {' '.join(command)}")
+def run_torchrun(command: list[str], workdir_lock: int) -> None:
+    """Run a torchrun command; RuntimeError naming it when it fails.
+
+    ``workdir_lock`` is the file descriptor `exclusive_workdir` yields: torchrun holds it too, so the
+    work folder stays locked while torchrun lives, even if this process is killed. Interrupting this
+    process (Ctrl-C, SIGTERM) kills torchrun, and its workers die with it.
+    """
+    code = run_child(command, pass_fds=[workdir_lock])
+    if code != 0:
+        raise RuntimeError(f"torchrun training failed with exit code {code}: {' '.join(command)}")
+
+
+@contextlib.contextmanager
+def exclusive_workdir(workdir: str) -> Iterator[int]:
+    """Hold the lock of the training work folder `workdir` for the block; yields the lock's file descriptor.
+
+    The lock is an ``flock`` on ``<workdir>.lock`` (beside the folder, so removing the folder keeps it):
+    it belongs to the open file, so it is held as long as this process or any child given the
+    descriptor (`run_torchrun`) lives, and the kernel releases it when they are all gone, also after
+    ``kill -9``. A second training of the same folder waits here (logging once) until the first ends,
+    so two trainings never write checkpoints into one folder. The folder is (re)created once locked.
+    """
+    fd = os.open(workdir.rstrip("/") + ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            log.warning("%s: another training runs in this folder; waiting until it ends", workdir)
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        os.makedirs(workdir, exist_ok=True)
+        yield fd
+    finally:
+        os.close(fd)
 
 
 def check_processes(nproc: int, node: NodeLaunch, global_batch: int, store_uri: str) -> None:

@@ -13,7 +13,6 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
-import os
 from collections.abc import Callable
 from typing import Any
 
@@ -24,10 +23,9 @@ from torch.nn.parallel import DistributedDataParallel
 from tqdm import tqdm
 
 from stages.core.training.checkpoint import (
-    CHECKPOINT_NAME,
     load_checkpoint,
     rng_state,
-    save_atomic,
+    save_checkpoint,
     set_rng_state,
 )
 from stages.core.training.distributed import (
@@ -109,7 +107,7 @@ class ResumableRun:
         """Checkpoint (collective: every rank must call it at the same point)."""
         rng_states = gather_objects(rng_state(), self.ctx)
         if self.ctx.is_main:
-            save_atomic(self.state(rng_states or []), os.path.join(self.workdir, CHECKPOINT_NAME))
+            save_checkpoint(self.state(rng_states or []), self.workdir)
 
     def resume(self) -> bool:
         """Load the last checkpoint of the work folder (read by rank 0, sent to all); False if none."""

@@ -1,0 +1,80 @@
+"""The front page over seeds on hand-made evaluations: mean ± std (ddof 1) and the two-standard-error verdict."""
+
+from __future__ import annotations
+
+import pytest
+
+from stages.core.config import StageParams
+from stages.core.store import ArtifactStore
+from stages.evaluate.seeds_report import SeedsReportParams, cell, comparison, mean_std, run_evaluate_seeds
+from stages.evaluate.table3 import TrajectoryMethod
+
+SPF2 = [0.30, 0.32, 0.28]
+CV = [0.40, 0.41, 0.39]
+CONTROL = [0.31, 0.29, 0.33]
+METHODS = {
+    "spf2": TrajectoryMethod(row="SPF2", pipeline="forecast-then-detect", detector="d", headline=True),
+    "cv": TrajectoryMethod(row="CV", pipeline="detect-then-forecast", detector="d"),
+    "control": TrajectoryMethod(row="tracker only", pipeline="tracker only", detector="d"),
+}
+
+
+class Seed(StageParams):
+    seed: int
+    kind: str
+
+
+def evaluations(store: ArtifactStore, seed: int) -> dict[str, str]:
+    """The four evaluations of one seed, each an artifact holding only its JSON report."""
+    files = {
+        "scans": ("settings.json", [
+            {"setting": "tiny-0.5s", "method": "Identity", "cd": 0.631, "emd": 1.675},
+            {"setting": "tiny-0.5s", "method": "SPFNet-RM", "cd": 0.60 + 0.01 * seed, "emd": 1.6},
+        ]),
+        "trajectories": ("trajectory_metrics.json", {"common_recall": 0.3 + 0.01 * seed, "methods": {
+            "spf2": {"aade": SPF2[seed], "afde": 0.5, "matched_share": [1.0, 0.5 - 0.1 * seed]},
+            "cv": {"aade": CV[seed], "afde": 0.6, "matched_share": None},
+            "control": {"aade": CONTROL[seed], "afde": 0.55, "matched_share": [0.0, 0.0]},
+        }}),
+        "detection": ("detection_ap.json", [
+            {"label": "clustering: real scans", "scans": "real scans", "step": "all", "category": "Car",
+             "iou": 0.5, "ap_bev": 75.5, "ap_3d": 70.0},
+        ]),
+        "tracking": ("tracking_metrics.json", {"methods": {"clustering": {"Car": {
+            "samota": 0.5 + 0.01 * seed, "amota": 0.1, "clear_mot": {"mota": 0.4}}}}}),
+    }
+    return {
+        kind: store.run_stage(f"evaluate-{kind}", "test", Seed(seed=seed, kind=kind), [],
+                              lambda w, name=name, data=data: w.write_json(name, data)).version
+        for kind, (name, data) in files.items()
+    }
+
+
+def test_mean_std_and_the_two_standard_error_rule() -> None:
+    assert mean_std(SPF2) == pytest.approx((0.30, 0.02))
+    assert cell(SPF2) == "0.300 ± 0.020" and cell([0.1, None]) == "-"
+    # CV: difference -0.10, standard error sqrt((0.02^2 + 0.01^2) / 3) = 0.0129: a difference
+    diff, significant = comparison(SPF2, CV)
+    assert diff == pytest.approx(-0.10) and significant
+    # control: difference -0.01, standard error sqrt(2 * 0.02^2 / 3) = 0.0163: within two of them
+    diff, significant = comparison(SPF2, CONTROL)
+    assert diff == pytest.approx(-0.01) and not significant
+
+
+def test_front_page_over_three_seeds(tmp_path) -> None:
+    store = ArtifactStore(str(tmp_path / "store"))
+    runs = [evaluations(store, seed) for seed in range(3)]
+    page = run_evaluate_seeds(store, SeedsReportParams(title="tiny", seeds=(0, 1, 2), methods=METHODS), runs)
+    text = page.read_bytes("README.md").decode()
+    assert "# tiny: end-to-end results over 3 training seeds (0, 1, 2)" in text
+    assert "| tiny-0.5s | CD (m^2) | 0.631 ± 0.000 | 0.610 ± 0.010 |" in text
+    # AADE 0.300 ± 0.020, AFDE 0.500 ± 0.000; matched at step 2: mean of 50, 40, 30 %
+    assert "| forecast-then-detect | d | SPF2 | 0.300 ± 0.020 | 0.500 ± 0.000 | - | - | 100 40 |" in text
+    assert "| detect-then-forecast | d | CV | 0.400 ± 0.010 | 0.600 ± 0.000 | - | - | - |" in text
+    assert "common recall (0.300, 0.310, 0.320)" in text
+    assert "SPF2 [d]: AADE 0.300 ± 0.020 m (seeds: 0.300, 0.320, 0.280)" in text
+    assert "(CV: 0.400 ± 0.010 m): SPF2 is lower by 0.100 m" in text
+    assert "(tracker only: 0.310 ± 0.020 m): no difference at this spread" in text
+    assert "| clustering: real scans | real scans | all | Car | 0.5 | 75.5 ± 0.0 | 70.0 ± 0.0 |" in text
+    assert "| clustering | Car | 0.510 ± 0.010 | 0.100 ± 0.000 | 0.400 ± 0.000 |" in text
+    assert "[seed 2](seed-2/README.md)" in text
