@@ -40,7 +40,7 @@ from flows.tasks import (
     train_forecaster_task,
     train_task,
 )
-from stages.baselines.methods import FORECASTERS, LABELS
+from stages.baselines.methods import LABELS, METHODS
 from stages.core.config import DEFAULT_STORE, StageParams, pick_preset
 from stages.core.store import ArtifactStore
 from stages.core.threads import ThreadCounts, apply_threads
@@ -95,7 +95,9 @@ class ReproduceConfig(StageParams):
     its own rows in Table 1, labelled with its preset."""
     test_sequences: int
     """Drives held out for testing (the first ones by name, fixed as data grows)."""
-    baselines: tuple[str, ...] = ("identity", "gt-ego", "align-icp", "est-ego", "sceneflow")
+    baselines: tuple[str, ...] = ("identity", "gt-ego", "align-icp", "est-ego", "sceneflow", "true-ego")
+    """Baselines of Table 1: the paper's five and the oracle True-Ego (true future ego motion; reported as
+    an oracle, never ranked)."""
     horizons: tuple[float, ...] = (1.0, 3.0)
     """Report horizons in seconds."""
     drives: int | None = None
@@ -135,9 +137,9 @@ class ReproduceConfig(StageParams):
     @field_validator("baselines")
     @classmethod
     def _known_baselines(cls, names: tuple[str, ...]) -> tuple[str, ...]:
-        unknown = [n for n in names if n not in FORECASTERS]
+        unknown = [n for n in names if n not in METHODS]
         if unknown:
-            raise ValueError(f"unknown baselines {unknown}; known: {', '.join(FORECASTERS)}")
+            raise ValueError(f"unknown baselines {unknown}; known: {', '.join(METHODS)}")
         return names
 
     def simulate_params(self) -> SimulateParams:
@@ -229,10 +231,12 @@ PRESETS: dict[str, ReproduceConfig] = {
     # SPFNet holds 20% out for validation: 16 training drives), both decoders at the same budget
     # (stages.spfnet.presets.BENCH_OPTIM), Table 1 against all five baselines; clustering detector. The
     # residual decoder comes first, so it feeds SPF2's trajectory rows: at this budget the paper's absolute
-    # decoder is still far above Identity (CD 8.27 against 0.72 on the test drives, main 9aa7f86, seed 0).
+    # decoder is still far above Identity (CD 8.27 against 0.72 on the test drives, main 9aa7f86, seed 0, on the
+    # flat `tiny` world of then). The drives are the `bench-world` simulate preset: the tiny sensor in a world
+    # where ego motion matters (terrain, near structure, a moving ego; benchmarks/motion_world.py).
     "bench": variant(
-        TINY_CLUSTERING, drives=24, train="bench-residual", extra_train=("bench-absolute",), test_sequences=4,
-        horizons=(1.0,),
+        TINY_CLUSTERING, simulate="bench-world", range_map="tiny-32x512", drives=24, train="bench-residual",
+        extra_train=("bench-absolute",), test_sequences=4, horizons=(1.0,),
     ),
     "kitti-1s": KITTI_1S,
     "kitti-3s": variant(KITTI_1S, train="kitti-3s", horizons=(1.0, 3.0)),

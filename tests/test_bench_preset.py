@@ -26,7 +26,7 @@ def test_bench_trains_both_decoders_on_16_drives_at_the_1s_horizon():
     windows = (train_drives - validation) * (simulate.frames_per_drive - 19)
     steps = BENCH_OPTIM.epochs * math.ceil(windows / BENCH_OPTIM.batch_size)
     assert steps == 328
-    assert set(bench.baselines) == {"identity", "gt-ego", "align-icp", "est-ego", "sceneflow"}
+    assert set(bench.baselines) == {"identity", "gt-ego", "align-icp", "est-ego", "sceneflow", "true-ego"}
 
 
 def test_extra_training_presets_must_share_the_window():

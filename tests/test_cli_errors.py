@@ -93,9 +93,9 @@ def test_the_command_line_starts_without_the_heavy_libraries():
 
 def test_the_cli_baselines_are_the_stage_baselines():
     from flows.commands.baseline import BASELINES
-    from stages.baselines.methods import FORECASTERS
+    from stages.baselines.methods import METHODS
 
-    assert BASELINES == tuple(FORECASTERS)
+    assert BASELINES == METHODS
 
 
 @pytest.mark.parametrize(

@@ -12,6 +12,11 @@ the sensor frame of its future frame (predicted where the method estimates the e
   first-to-last motion; it warps the last scan.
 - SceneFlow: per-cluster (or per-point) flow between the last two scans after ICP (or ground-truth)
   ego compensation, extrapolated point by point (:mod:`stages.baselines.scene_flow`).
+
+One oracle is not in the paper and is never a headline: True-Ego warps the last scan by the TRUE future
+ego motion of the future poses (perfect ego compensation of a world frozen at t0). It bounds what ego
+motion alone can explain: a scene where it does not beat Identity does not reward motion. Oracles read
+the future poses; their labels say "oracle" (`ORACLE_LABELS`).
 """
 
 from __future__ import annotations
@@ -33,7 +38,7 @@ from stages.baselines.motion import (
 from stages.baselines.scene_flow import SceneFlowConfig, extrapolate_flow
 from stages.core.errors import InputError
 
-Method = Literal["identity", "gt-ego", "align-icp", "est-ego", "sceneflow"]
+Method = Literal["identity", "gt-ego", "align-icp", "est-ego", "sceneflow", "true-ego"]
 
 LABELS: dict[str, str] = {
     "identity": "Identity",
@@ -41,7 +46,10 @@ LABELS: dict[str, str] = {
     "align-icp": "Align-ICP",
     "est-ego": "Est-Ego",
     "sceneflow": "SceneFlow",
+    "true-ego": "True-Ego (oracle)",
 }
+ORACLE_LABELS: tuple[str, ...] = ("True-Ego (oracle)",)
+"""Labels of the methods that see the future (reports list them apart and never rank them)."""
 
 
 class MethodConfig(BaseModel):
@@ -56,6 +64,7 @@ class MethodConfig(BaseModel):
 
 
 Forecaster = Callable[[list[np.ndarray], np.ndarray, int, MethodConfig], list[np.ndarray]]
+Oracle = Callable[[list[np.ndarray], np.ndarray, np.ndarray, MethodConfig], list[np.ndarray]]
 
 
 def warp(last: np.ndarray, motion: np.ndarray, steps: int) -> list[np.ndarray]:
@@ -105,12 +114,35 @@ FORECASTERS: dict[str, Forecaster] = {
 }
 
 
+def true_ego(scans: list[np.ndarray], poses: np.ndarray, future_poses: np.ndarray,
+             config: MethodConfig) -> list[np.ndarray]:
+    """True-Ego (oracle): the last scan moved into each future sensor frame by the true ego motion,
+    inv(future_pose_s) @ last_pose, for the future sensor->world poses (N,4,4)."""
+    last_pose = np.asarray(poses[-1], dtype=np.float64)
+    return [transform_points(scans[-1], np.linalg.inv(future) @ last_pose) for future in future_poses]
+
+
+ORACLES: dict[str, Oracle] = {"true-ego": true_ego}
+METHODS: tuple[str, ...] = (*FORECASTERS, *ORACLES)
+"""Every baseline name: the paper's five forecasters, then the oracles."""
+
+
 def forecast_scans(
-    method: str, scans: list[np.ndarray], poses: np.ndarray, steps: int, config: MethodConfig
+    method: str, scans: list[np.ndarray], poses: np.ndarray, steps: int, config: MethodConfig,
+    future_poses: np.ndarray | None = None,
 ) -> list[np.ndarray]:
-    """Run baseline ``method`` on M past scans and poses (M,4,4); returns ``steps`` clouds (K_s,3)."""
-    if method not in FORECASTERS:
-        raise InputError(f"unknown baseline {method!r}; known: {', '.join(FORECASTERS)}")
+    """Run baseline ``method`` on M past scans and poses (M,4,4); returns ``steps`` clouds (K_s,3).
+
+    ``future_poses`` (steps,4,4), the sensor->world poses of the future frames, are read by the oracles
+    only (required for them)."""
+    if method not in METHODS:
+        raise InputError(f"unknown baseline {method!r}; known: {', '.join(METHODS)}")
+    if method in ORACLES:
+        if future_poses is None or len(future_poses) != steps:
+            raise InputError(f"oracle {method!r} needs the {steps} future poses")
+        if len(scans) == 0 or len(scans[-1]) == 0:
+            raise InputError(f"oracle {method!r}: the last past scan has no points")
+        return ORACLES[method](scans, poses, np.asarray(future_poses, dtype=np.float64), config)
     if method != "identity" and len(scans) < 2:
         raise InputError(f"baseline {method!r} estimates motion and needs at least 2 past frames, got {len(scans)}")
     if any(len(scan) == 0 for scan in scans):

@@ -37,7 +37,7 @@ class BaselineParams(DaskParams):
     """Parameters of one baseline run."""
 
     method: Method
-    """identity, gt-ego, align-icp, est-ego or sceneflow."""
+    """identity, gt-ego, align-icp, est-ego, sceneflow or the oracle true-ego (it reads the future poses)."""
     past: int = Field(10, ge=1)
     """M, past frames observed."""
     future: int = Field(10, ge=1)
@@ -78,6 +78,7 @@ def forecast_shard(store: ArtifactStore, params: BaselineParams, spec: RangeMapS
             frames["pose"][past],
             len(future),
             params.config,
+            future_poses=frames["pose"][future],
         )
         origin = past[-1]
         rings = _rings(scans[int(frames["frame"][origin])], spec)

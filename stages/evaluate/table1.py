@@ -17,6 +17,9 @@ import numpy as np
 import pandas as pd
 
 BASELINE_ORDER = ("Identity", "GT-Ego", "Est-Ego", "Align-ICP", "SceneFlow")
+ORACLE_ORDER = ("True-Ego (oracle)",)
+"""Methods that see the future (stages.baselines.methods.ORACLE_LABELS): listed after the baselines,
+never bold, never a rival or a finding."""
 METRICS = ("cd", "emd")
 METRIC_NAMES = {"cd": "CD (m^2)", "emd": "EMD (m)", "cd_sum": "CD-sum (m^2)"}
 
@@ -88,9 +91,9 @@ def _setting(setting: str, horizon: float, method: str, forecast: str, rows: pd.
 
 
 def method_order(methods: list[str]) -> list[str]:
-    """Baselines in the paper's column order, then the other methods (SPFNet variants) by name."""
-    known = [m for m in BASELINE_ORDER if m in methods]
-    return known + sorted(m for m in methods if m not in BASELINE_ORDER)
+    """Baselines in the paper's column order, the oracles, then the other methods (SPFNet variants) by name."""
+    known = [m for m in (*BASELINE_ORDER, *ORACLE_ORDER) if m in methods]
+    return known + sorted(m for m in methods if m not in known)
 
 
 def table1(settings: list[dict]) -> pd.DataFrame:
@@ -114,20 +117,20 @@ def table_csv(table: pd.DataFrame) -> str:
 
 
 def table_markdown(table: pd.DataFrame) -> str:
-    """GitHub Markdown of the Table-1 frame; the best (lowest) value of each row in bold."""
+    """GitHub Markdown of the Table-1 frame; the best (lowest) value of each row in bold (oracles never)."""
     methods = list(table.columns[2:])
     lines = ["| Setting | Metric | " + " | ".join(methods) + " |", "|---|---|" + "---:|" * len(methods)]
     for _, row in table.iterrows():
         values = [row[m] for m in methods]
-        finite = [v for v in values if v is not None and not pd.isna(v)]
+        finite = [row[m] for m in methods if m not in ORACLE_ORDER and row[m] is not None and not pd.isna(row[m])]
         best = min(finite) if finite else None
         cells = []
-        for v in values:
+        for m, v in zip(methods, values, strict=True):
             if v is None or pd.isna(v):
                 cells.append("-")
             else:
                 text = f"{v:.3f}"
-                cells.append(f"**{text}**" if v == best else text)
+                cells.append(f"**{text}**" if v == best and m not in ORACLE_ORDER else text)
         lines.append(f"| {row['setting']} | {row['metric']} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -135,7 +138,8 @@ def table_markdown(table: pd.DataFrame) -> str:
 def findings(settings: list[dict]) -> list[str]:
     """Plain sentences: where each non-baseline method does and does not beat every baseline."""
     frame = pd.DataFrame(settings)
-    ours = [m for m in method_order(sorted(frame["method"].unique())) if m not in BASELINE_ORDER]
+    ours = [m for m in method_order(sorted(frame["method"].unique()))
+            if m not in BASELINE_ORDER and m not in ORACLE_ORDER]
     lines = []
     for method in ours:
         for setting in dict.fromkeys(frame["setting"]):

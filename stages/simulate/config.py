@@ -95,6 +95,11 @@ class StreetParams(StageParams):
     """Range of the gap between two poles/trees along a curb (metres)."""
     parking_probability: float = Field(default=0.45, ge=0, le=1)
     """Probability that a parking slot holds a parked car."""
+    rear_building_height: tuple[float, float] | None = None
+    """With a range (metres): the interior of every block behind its frontage lots holds rear buildings (one
+    box per block, its height drawn from this range), as city blocks are built up behind their street
+    fronts; a scan then never looks through a gap between frontage buildings into an empty block and on to
+    the backs of the next street's buildings. None: empty block interiors."""
 
 
 class TrafficParams(StageParams):
@@ -128,6 +133,10 @@ class TrafficParams(StageParams):
     ego_keeps_to_major_roads: bool = False
     """Whether the ego's route stays on major roads where it can (it turns only onto major roads), as a driver
     crossing town keeps to the main roads; else it turns at random like the other cars."""
+    ego_starts_on_major_road: bool = False
+    """Whether the street the ego starts on is a major road (made one when drawn minor): with
+    `ego_keeps_to_major_roads` it then has priority over the minor roads it crosses and stops only at
+    signals (where another major road crosses), queues and crossing pedestrians."""
     ego_drift: float = Field(default=0.05, ge=0, le=0.6)
     """Largest sideways drift (metres) of the ego car within its lane (a steady driver)."""
     cyclist_drift: float = Field(default=0.35, ge=0, le=0.6)
@@ -150,6 +159,29 @@ class TrafficParams(StageParams):
     """Cars and pedestrians start within this distance (metres) of the part of the route the ego drives."""
 
 
+class TerrainParams(StageParams):
+    """Non-flat ground (stages/simulate/terrain.py): rolling grades, a crowned road and short-wave roughness.
+
+    Roads are not flat: urban grades of a few percent, roads crowned at about 2% cross slope so that rain
+    runs off, and surface unevenness of a centimetre or two over metres. They tilt the car body and make
+    the ground rings of a scan move with the car."""
+
+    grade: float = Field(default=0.03, ge=0, le=0.12)
+    """Largest peak slope (rise over run) of one grade wave; each wave's peak slope is 0.5-1 times this."""
+    grade_waves: int = Field(default=3, ge=0)
+    """Number of long plane waves that make the rolling grades."""
+    grade_wavelength_m: tuple[float, float] = (150.0, 500.0)
+    """Range of the grade waves' wavelengths (metres)."""
+    crown_slope: float = Field(default=0.02, ge=0, le=0.06)
+    """Cross slope of the road at its curbs; the crown is a parabola, highest on the street centre line."""
+    roughness_m: float = Field(default=0.015, ge=0, le=0.1)
+    """Standard deviation (metres) of the short-wave unevenness of the ground."""
+    roughness_waves: int = Field(default=12, ge=0)
+    """Number of plane waves that make the roughness."""
+    roughness_wavelength_m: tuple[float, float] = (1.5, 15.0)
+    """Range of the roughness waves' wavelengths (metres)."""
+
+
 class SimulateParams(StageParams):
     """A dataset of simulated drives: one preset of sensor, streets, traffic and drive length."""
 
@@ -158,6 +190,8 @@ class SimulateParams(StageParams):
     sensor: SensorProfile
     streets: StreetParams = StreetParams()
     traffic: TrafficParams = TrafficParams()
+    terrain: TerrainParams | None = None
+    """Non-flat ground; None: the flat plane z = 0 with curbs (the presets made before terrain)."""
     drives: int = Field(gt=0)
     """Number of drives of the dataset (`spf2 simulate --drives K` adds more later)."""
     frames_per_drive: int = Field(gt=1)
@@ -185,6 +219,20 @@ PRESETS: dict[str, SimulateParams] = {
                               cruise_change_s=(2.0, 6.0), cruise_factor=(0.4, 1.2), junction_patience_s=3.0,
                               ego_keeps_to_major_roads=True, lateral_accel=3.0,
                               accel_noise=0.3),
+    ),
+    # bench-world: the world of `spf2 reproduce --preset bench` (24 drives x 6 s of the tiny sensor), where
+    # motion matters: an ego that keeps moving on main roads at KITTI-like speeds, rolling and crowned rough
+    # roads that pitch and roll it, one lane each way with parked cars and buildings 7-13 m from the lane.
+    "bench-world": SimulateParams(
+        preset="bench-world", sensor=SENSOR_PROFILES["tiny"], drives=24, frames_per_drive=60,
+        streets=StreetParams(grid_half_size=2, lanes_per_direction=1, parking_width=2.2, sidewalk_width=3.5,
+                             parking_probability=0.3, wall_probability=0.1, furniture_spacing=(6.0, 14.0),
+                             rear_building_height=(4.0, 12.0)),
+        traffic=TrafficParams(moving_cars=10, cyclists=2, pedestrians=12, spawn_radius=60.0, ego_speed=(8.0, 13.0),
+                              car_speed=(7.0, 13.0), cruise_change_s=(2.0, 6.0), cruise_factor=(0.6, 1.15),
+                              junction_patience_s=3.0, major_street_probability=0.2, ego_keeps_to_major_roads=True,
+                              ego_starts_on_major_road=True, lateral_accel=3.0, accel_noise=0.3),
+        terrain=TerrainParams(),
     ),
     "nuscenes-like": SimulateParams(
         preset="nuscenes-like", sensor=SENSOR_PROFILES["hdl32"], drives=20, frames_per_drive=400,

@@ -7,7 +7,7 @@ what a Velodyne-equipped car would record. `simulate_drive` does all of it in me
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import datetime, timedelta
 
 import numpy as np
@@ -25,6 +25,7 @@ from stages.simulate.kitti_format import VELO_HEIGHT, Tracklet, t_velo_imu
 from stages.simulate.raycast import GROUND_HIT, Primitives, cast_scan, cylinders, ray_directions
 from stages.simulate.roads import plan_route
 from stages.simulate.scene import StaticScene, build_static_scene, car_primitives, cyclist_primitives
+from stages.simulate.terrain import Terrain, build_terrain, drape
 from stages.simulate.traffic import (
     SIM_STEP,
     WARMUP_S,
@@ -32,6 +33,7 @@ from stages.simulate.traffic import (
     body_attitude,
     simulate_traffic,
     street_network,
+    with_major_street,
 )
 
 GRAVITY = 9.81
@@ -42,10 +44,12 @@ ORIGIN_ALTITUDE = 115.0
 @dataclass(frozen=True)
 class World:
     """Everything of one drive before sensing: frame times (F,) s, the static scene, the traffic (agent 0 =
-    ego) and the ego's IMU->world and Velodyne->world poses (F,4,4), body roll and pitch (F,) radians.
+    ego) and the ego's IMU->world and Velodyne->world poses (F,4,4), body roll and pitch (F,) radians, and
+    the terrain (None: the flat plane z = 0).
 
-    The Velodyne sits level on the car body, VELO_HEIGHT above the road at the ego's path point; the IMU
-    is where KITTI's calibration puts it relative to the Velodyne (so its attitude carries the rig's tilt)."""
+    The Velodyne sits level on the car body, VELO_HEIGHT above the road at the ego's path point (on a
+    terrain: above the mean height under its wheels); the IMU is where KITTI's calibration puts it
+    relative to the Velodyne (so its attitude carries the rig's tilt)."""
 
     number: int
     times: np.ndarray
@@ -55,6 +59,7 @@ class World:
     velo_poses: np.ndarray
     roll: np.ndarray
     pitch: np.ndarray
+    terrain: Terrain | None = None
 
 
 @dataclass(frozen=True)
@@ -70,7 +75,11 @@ class LabelledObject:
 
 
 def build_world(params: SimulateParams, number: int) -> World:
-    """The streets, traffic and ego motion of drive `number` (deterministic in params.seed and number)."""
+    """The streets, traffic and ego motion of drive `number` (deterministic in params.seed and number).
+
+    With params.terrain, the ground is a height field (its own random stream, so the layout and traffic
+    draws stay those of the flat world): everything stands on it, and the ego body takes the road's
+    pitch and roll under its wheels on top of the attitude its accelerations give."""
     layout_seed, traffic_seed = drive_seed(params.seed, number).spawn(2)
     layout_rng, traffic_rng = np.random.default_rng(layout_seed), np.random.default_rng(traffic_seed)
     sensor, streets, traffic = params.sensor, params.streets, params.traffic
@@ -81,21 +90,34 @@ def build_world(params: SimulateParams, number: int) -> World:
     direction = int(layout_rng.integers(4))
     if not network.is_major(start, direction) and network.is_major(start, direction + 1):
         direction = (direction + 1) % 4  # the ego starts on a major road where there is one
+    if traffic.ego_starts_on_major_road and not network.is_major(start, direction):
+        network = with_major_street(network, start, direction, traffic, layout_rng)
     lane = int(layout_rng.integers(streets.lanes_per_direction))
     ego_path = plan_route(streets, layout_rng, start, direction, float(layout_rng.uniform(5.0, streets.block_size - 30.0)), lane,
                           traffic.ego_speed[1] * 1.1 * (duration + WARMUP_S) + 60.0, traffic.lane_change_probability,
                           traffic.ego_drift, network.is_major if traffic.ego_keeps_to_major_roads else None)
-    static = build_static_scene(streets, layout_rng, ego_path.xy[::8], sensor.max_range + 10.0)
+    terrain = None if params.terrain is None else build_terrain(
+        params.terrain, streets, np.random.default_rng(drive_seed(params.seed, number).spawn(4)[3]))
+    static = build_static_scene(streets, layout_rng, ego_path.xy[::8], sensor.max_range + 10.0,
+                                sidewalk_slabs=terrain is None)
+    if terrain is not None:
+        static = replace(static, primitives=drape(static.primitives, terrain, streets.curb_height))
     substeps = max(1, int(np.ceil(sensor.period_s / SIM_STEP - 1e-9)))
     simulated = simulate_traffic(streets, traffic, traffic_rng, ego_path, times, substeps, static.parked, network)
     roll, pitch = body_attitude(simulated.motion, sensor.period_s)
+    height = np.zeros(len(times))
+    if terrain is not None:
+        motion = simulated.motion
+        simulated = replace(simulated, motion=replace(motion, z=terrain.height(motion.xy)))
+        road_roll, road_pitch, height = terrain.body_attitude(motion.xy[0], motion.yaw[0])
+        roll, pitch = roll + road_roll, pitch + road_pitch
     velo = np.tile(np.eye(4), (len(times), 1, 1))  # the Velodyne is mounted level on the car body
     velo[:, :3, :3] = rpy_to_rotation(roll, pitch, simulated.motion.yaw[0])
     velo[:, :2, 3] = simulated.motion.xy[0]
-    velo[:, 2, 3] = VELO_HEIGHT
+    velo[:, 2, 3] = VELO_HEIGHT + height
     imu = velo_poses_to_imu(velo, t_velo_imu())
     return World(number=number, times=times, static=static, traffic=simulated, imu_poses=imu, velo_poses=velo,
-                 roll=roll, pitch=pitch)
+                 roll=roll, pitch=pitch, terrain=terrain)
 
 
 def labelled_objects(world: World) -> list[LabelledObject]:
@@ -106,7 +128,8 @@ def labelled_objects(world: World) -> list[LabelledObject]:
         centers = np.c_[motion.xy[i], motion.z[i] + agent.size[2] / 2]
         objects.append(LabelledObject(len(objects), agent.category, agent.size, centers, motion.yaw[i]))
     for car in world.static.parked:
-        centers = np.tile([car.xy[0], car.xy[1], car.size[2] / 2], (frames, 1))
+        base = 0.0 if world.terrain is None else float(world.terrain.smooth_height(car.xy))
+        centers = np.tile([car.xy[0], car.xy[1], base + car.size[2] / 2], (frames, 1))
         objects.append(LabelledObject(len(objects), "Car", car.size, centers, np.full(frames, car.yaw)))
     return objects
 
@@ -130,7 +153,11 @@ def dynamic_primitives(world: World, frame: int) -> tuple[Primitives, np.ndarray
         owners.append(peds)
     if not parts:
         return Primitives(np.zeros(0, np.int8), np.zeros((0, 7)), np.zeros(0, np.float32)), np.zeros(0, int)
-    return Primitives.concat(parts), np.concatenate([np.asarray(o) for o in owners])
+    prims, owner = Primitives.concat(parts), np.concatenate([np.asarray(o) for o in owners])
+    if world.terrain is not None:  # vehicles stand on the terrain (pedestrian cylinders start at their z already)
+        vehicle = np.array([agents[i].category != "Pedestrian" for i in owner])
+        prims = prims.lifted(np.where(vehicle, motion.z[owner, frame], 0.0))
+    return prims, owner
 
 
 def scene_primitives(world: World, frame: int) -> tuple[Primitives, np.ndarray]:
@@ -160,7 +187,7 @@ def render_scan(world: World, frame: int, sensor: SensorProfile, rng: np.random.
     prims, owner = scene_primitives(world, frame)
     dirs = ray_directions(sensor.elevations_deg, sensor.azimuth_steps) if dirs is None else dirs
     ranges, hit, touched = cast_scan(prims, world.velo_poses[frame], dirs, np.array(sensor.elevations_deg),
-                                     sensor.max_range)
+                                     sensor.max_range, terrain=world.terrain)
     measured = ranges + rng.normal(0.0, sensor.range_noise_m, ranges.shape) if sensor.range_noise_m else ranges
     keep = (np.isfinite(ranges) & (measured <= sensor.max_range) & (measured >= sensor.min_range)
             & (rng.random(ranges.shape) >= sensor.dropout))

@@ -1,4 +1,5 @@
-"""Exact ray casting against analytic primitives: a ground plane, yaw-oriented boxes, vertical cylinders, spheres.
+"""Exact ray casting against analytic primitives: a ground plane (or a terrain height field), yaw-oriented boxes,
+vertical cylinders, spheres.
 
 A scene at one instant is a `Primitives` set. `cast_scan` shoots the rays of a spinning LiDAR (a grid of
 rings x azimuth columns, fixed in the sensor frame) and returns, per ray, the distance to the nearest
@@ -10,9 +11,13 @@ proportional to the visible surface instead of rays x primitives.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numba
 import numpy as np
+
+if TYPE_CHECKING:
+    from stages.simulate.terrain import Terrain
 
 BOX, CYLINDER, SPHERE = 1, 2, 3
 """Primitive kinds. Parameter rows (7 float64): BOX cx cy cz half_l half_w half_h yaw;
@@ -22,6 +27,8 @@ GROUND_HIT, NO_HIT = -2, -1
 """Hit ids of a ray that hit the ground plane or nothing; other ids index the primitives."""
 
 _EPS = 1e-9
+TERRAIN_FINE_STEP = 0.1
+"""Ray-marching step (metres along the ray) within a curb height of the terrain."""
 
 
 @dataclass(frozen=True)
@@ -51,6 +58,15 @@ class Primitives:
             ground_z=parts[0].ground_z,
             ground_reflectivity=parts[0].ground_reflectivity,
         )
+
+
+    def lifted(self, dz: np.ndarray) -> Primitives:
+        """The same surfaces, primitive i raised by dz[i] metres (dz (P,))."""
+        params = self.params.copy()
+        params[:, 2] += dz
+        cylinder = self.kinds == CYLINDER
+        params[cylinder, 3] += dz[cylinder]  # a cylinder's top height
+        return Primitives(self.kinds, params, self.reflectivity, self.ground_z, self.ground_reflectivity)
 
 
 def boxes(centers: np.ndarray, sizes: np.ndarray, yaws: np.ndarray, reflectivity: np.ndarray) -> Primitives:
@@ -199,19 +215,83 @@ def _hit_sphere(p, ox, oy, oz, dx, dy, dz):
 
 
 @numba.njit(cache=True)
-def _cast(origin, dirs, kinds, params, fp, ground_z, t_best, hit, touched):
-    """Fill t_best (H,W) and hit (H,W) with the nearest ground/primitive hit of every ray (dirs (H,W,3) world);
-    touched[i] counts the rays that meet primitive i at all (nearest or behind another surface)."""
+def _ground_plane(origin, dirs, ground_z, t_best, hit):
+    """Fill t_best (H,W) and hit (H,W) with each ray's hit on the plane z = ground_z (dirs (H,W,3) world)."""
     n_rings, n_cols = t_best.shape
-    ox, oy, oz = origin[0], origin[1], origin[2]
     for r in range(n_rings):
         for c in range(n_cols):
             dz = dirs[r, c, 2]
             if dz < -_EPS:
-                t = (ground_z - oz) / dz
+                t = (ground_z - origin[2]) / dz
                 if t > _EPS:
                     t_best[r, c] = t
                     hit[r, c] = -2
+
+
+@numba.njit(cache=True, inline="always")
+def _terrain_height(x, y, waves, block, half_width, crown, curb, with_curb):
+    """Height of the terrain height field (stages.simulate.terrain.Terrain) at (x, y); without the curb step
+    unless with_curb."""
+    h = 0.0
+    for k in range(waves.shape[0]):
+        h += waves[k, 2] * np.sin(waves[k, 0] * x + waves[k, 1] * y + waves[k, 3])
+    dx = abs(x - np.floor(x / block + 0.5) * block)
+    dy = abs(y - np.floor(y / block + 0.5) * block)
+    d = min(dx, dy)
+    if d < half_width:
+        h += crown * (1.0 - (d / half_width) ** 2)
+    elif with_curb:
+        h += curb
+    return h
+
+
+@numba.njit(cache=True)
+def _ground_terrain(origin, dirs, waves, block, half_width, crown, curb, slope, max_range, fine_step, t_best, hit):
+    """Fill t_best (H,W) and hit (H,W) with each ray's first hit on the terrain height field.
+
+    The smooth part (waves and crown) changes by at most `slope` per metre, so while a ray is more than the
+    curb height above it, a step of (clearance / (|dz| + slope)) cannot pass through the ground (sphere
+    tracing); closer, it walks in `fine_step` metre steps (so it meets the curb's riser) and the crossing
+    is refined by bisection to 0.1 mm."""
+    n_rings, n_cols = t_best.shape
+    ox, oy, oz = origin[0], origin[1], origin[2]
+    for r in range(n_rings):
+        for c in range(n_cols):
+            dx, dy, dz = dirs[r, c, 0], dirs[r, c, 1], dirs[r, c, 2]
+            if dz >= slope:  # it climbs faster than the ground can
+                continue
+            rate = abs(dz) + slope
+            t_prev, t = 0.0, 0.0
+            found = False
+            while t <= max_range:
+                x, y, z = ox + t * dx, oy + t * dy, oz + t * dz
+                clearance = z - _terrain_height(x, y, waves, block, half_width, crown, curb, True)
+                if clearance <= 0.0:
+                    found = t > 0.0
+                    break
+                above_curb_level = z - _terrain_height(x, y, waves, block, half_width, crown, curb, False) - curb
+                t_prev = t
+                t += max(above_curb_level / rate, fine_step)
+            if not found:
+                continue
+            lo, hi = t_prev, t
+            while hi - lo > 1e-4:
+                mid = 0.5 * (lo + hi)
+                z = oz + mid * dz
+                if z - _terrain_height(ox + mid * dx, oy + mid * dy, waves, block, half_width, crown, curb, True) > 0.0:
+                    lo = mid
+                else:
+                    hi = mid
+            t_best[r, c] = hi
+            hit[r, c] = -2
+
+
+@numba.njit(cache=True)
+def _cast(origin, dirs, kinds, params, fp, t_best, hit, touched):
+    """Lower t_best (H,W) and set hit (H,W) where a primitive is nearer than the ground (dirs (H,W,3) world);
+    touched[i] counts the rays that meet primitive i at all (nearest or behind another surface)."""
+    n_cols = t_best.shape[1]
+    ox, oy, oz = origin[0], origin[1], origin[2]
     for i in range(kinds.shape[0]):
         p = params[i]
         kind = kinds[i]
@@ -233,7 +313,8 @@ def _cast(origin, dirs, kinds, params, fp, ground_z, t_best, hit, touched):
 
 
 def cast_scan(prims: Primitives, pose: np.ndarray, sensor_dirs: np.ndarray, elevations_deg: np.ndarray,
-              max_range: float, cull: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+              max_range: float, cull: bool = True, terrain: Terrain | None = None,
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Cast every ray of one scan.
 
     Args:
@@ -243,6 +324,7 @@ def cast_scan(prims: Primitives, pose: np.ndarray, sensor_dirs: np.ndarray, elev
         elevations_deg: (H,) laser elevations, top first (must match sensor_dirs).
         max_range: rays are only tested against primitives that may lie within this distance (metres).
         cull: test each primitive only against the rays of its footprint (False: against every ray; for tests).
+        terrain: the ground as a height field; None: the plane z = prims.ground_z.
     Returns:
         ranges (H,W) float64 metres to the nearest surface (inf where nothing is hit) and
         hit ids (H,W) int32: primitive index, GROUND_HIT or NO_HIT, and
@@ -258,6 +340,10 @@ def cast_scan(prims: Primitives, pose: np.ndarray, sensor_dirs: np.ndarray, elev
     t_best = np.full((n_rings, n_cols), np.inf)
     hit = np.full((n_rings, n_cols), NO_HIT, dtype=np.int32)
     touched = np.zeros(len(prims), dtype=np.int64)
-    _cast(origin, dirs, prims.kinds, np.ascontiguousarray(prims.params), fp, float(prims.ground_z), t_best, hit,
-          touched)
+    if terrain is None:
+        _ground_plane(origin, dirs, float(prims.ground_z), t_best, hit)
+    else:
+        _ground_terrain(origin, dirs, np.ascontiguousarray(terrain.waves), terrain.block_size, terrain.road_half_width,
+                        terrain.crown, terrain.curb, terrain.slope_bound, max_range, TERRAIN_FINE_STEP, t_best, hit)
+    _cast(origin, dirs, prims.kinds, np.ascontiguousarray(prims.params), fp, t_best, hit, touched)
     return t_best, hit, touched

@@ -235,6 +235,21 @@ def _crowns(rng: np.random.Generator, centers: np.ndarray, radii: np.ndarray) ->
     return spheres(np.array(cs), np.array(rs), rng.uniform(0.12, 0.3, len(rs)))
 
 
+REAR_MARGIN = 12.0
+"""Rear buildings start this far (metres) behind the back of the sidewalk strip, behind the shallowest
+frontage buildings (8 m deep)."""
+
+
+def _rear_buildings(streets: StreetParams, rng: np.random.Generator, x0: float, x1: float, y0: float,
+                    y1: float) -> Primitives:
+    """The built-up interior of the block [x0,x1] x [y0,y1] (curb lines, metres): one box behind the frontage
+    lots, REAR_MARGIN metres behind the sidewalk strip, of a height drawn from streets.rear_building_height."""
+    inset = streets.sidewalk_width + SETBACK_MAX + REAR_MARGIN
+    size = np.array([[x1 - x0 - 2 * inset, y1 - y0 - 2 * inset, rng.uniform(*streets.rear_building_height)]])
+    center = np.array([[(x0 + x1) / 2, (y0 + y1) / 2, size[0, 2] / 2]])
+    return boxes(center, size, np.zeros(1), rng.uniform(0.2, 0.6, 1))
+
+
 def _parked_cars(streets: StreetParams, rng: np.random.Generator, origin: np.ndarray, along: np.ndarray,
                  inward: np.ndarray, side_length: float) -> list[ParkedCar]:
     """Cars in the parking strip beside one block side, heading with the traffic of that side."""
@@ -255,8 +270,11 @@ def _parked_cars(streets: StreetParams, rng: np.random.Generator, origin: np.nda
 
 
 def build_static_scene(streets: StreetParams, rng: np.random.Generator, route_xy: np.ndarray,
-                       reach: float) -> StaticScene:
-    """Blocks within `reach` metres of any route point (M,2): sidewalks, buildings, furniture, parked cars."""
+                       reach: float, sidewalk_slabs: bool = True) -> StaticScene:
+    """Blocks within `reach` metres of any route point (M,2): sidewalks, buildings, furniture, parked cars.
+
+    Without `sidewalk_slabs` the raised sidewalks are left to the ground (a terrain height field with the
+    curb step) instead of being slabs on the plane z = 0."""
     block, n = streets.block_size, streets.grid_half_size
     rh, sw = road_half_width(streets), streets.sidewalk_width
     strip = sw + SETBACK_MAX
@@ -272,9 +290,11 @@ def build_static_scene(streets: StreetParams, rng: np.random.Generator, route_xy
                 continue
             side = x1 - x0
             z = streets.curb_height
-            parts += [_strip_pieces(x0, x1, y0, y0 + strip, z, 0.25), _strip_pieces(x0, x1, y1 - strip, y1, z, 0.25),
-                      _strip_pieces(x0, x0 + strip, y0 + strip, y1 - strip, z, 0.25),
-                      _strip_pieces(x1 - strip, x1, y0 + strip, y1 - strip, z, 0.25)]
+            if sidewalk_slabs:
+                parts += [_strip_pieces(x0, x1, y0, y0 + strip, z, 0.25),
+                          _strip_pieces(x0, x1, y1 - strip, y1, z, 0.25),
+                          _strip_pieces(x0, x0 + strip, y0 + strip, y1 - strip, z, 0.25),
+                          _strip_pieces(x1 - strip, x1, y0 + strip, y1 - strip, z, 0.25)]
             corners_sides = [
                 (np.array([x0, y0]), np.array([1.0, 0.0]), np.array([0.0, 1.0])),
                 (np.array([x1, y0]), np.array([0.0, 1.0]), np.array([-1.0, 0.0])),
@@ -285,6 +305,8 @@ def build_static_scene(streets: StreetParams, rng: np.random.Generator, route_xy
                 side_parts, side_cars = _frontage(streets, block_rng, origin, along, inward, side)
                 parts += side_parts
                 parked += side_cars
+            if streets.rear_building_height is not None:
+                parts.append(_rear_buildings(streets, block_rng, x0, x1, y0, y1))
     if parked:
         parts.append(car_primitives(np.array([c.xy for c in parked]), np.array([c.yaw for c in parked]),
                                     np.array([c.size for c in parked]), rng.uniform(0.3, 0.9, len(parked))))

@@ -101,7 +101,8 @@ class Agent:
 class Motion:
     """Sampled motion of A agents at T instants t (T,): arc length s, speed v, longitudinal accel (A,T),
     positions xy (A,T,2), headings yaw (A,T) (unwrapped radians), yaw rate (A,T) rad/s, and the height z
-    (A,T) of the surface each stands on (road 0, sidewalk the curb height)."""
+    (A,T) of the surface each stands on (road 0, sidewalk the curb height; on a terrain, build_world
+    replaces it by the terrain's height)."""
 
     t: np.ndarray
     s: np.ndarray
@@ -172,18 +173,36 @@ def street_network(streets: StreetParams, traffic: TrafficParams, rng: np.random
     controls = {}
     for i in lines.tolist():
         for j in lines.tolist():
-            ew, ns = major_y[j], major_x[i]  # the east-west street through (i, j) is y = j, north-south x = i
-            if ew and ns:
-                green = (float(rng.uniform(*traffic.green_s)), float(rng.uniform(*traffic.green_s)))
-                cycle = JunctionControl(green=green, offset=0.0).cycle
-                controls[(i, j)] = JunctionControl(green=green, offset=float(rng.uniform(0.0, cycle)))
-            elif ew != ns:
-                controls[(i, j)] = JunctionControl(green=None, offset=0.0, stop=(not ew, not ns))
-            elif rng.random() < traffic.all_way_stop_probability:
-                controls[(i, j)] = JunctionControl(green=None, offset=0.0, stop=(True, True))
-            else:
-                major = int(rng.integers(2))
-                controls[(i, j)] = JunctionControl(green=None, offset=0.0, stop=(major == 1, major == 0))
+            # the east-west street through (i, j) is y = j, the north-south one x = i
+            controls[(i, j)] = _junction_control(major_y[j], major_x[i], traffic, rng)
+    return StreetNetwork(major_x=major_x, major_y=major_y, controls=controls)
+
+
+def _junction_control(ew: bool, ns: bool, traffic: TrafficParams, rng: np.random.Generator) -> JunctionControl:
+    """Control of a junction of an east-west and a north-south street, each major or not (see street_network)."""
+    if ew and ns:
+        green = (float(rng.uniform(*traffic.green_s)), float(rng.uniform(*traffic.green_s)))
+        cycle = JunctionControl(green=green, offset=0.0).cycle
+        return JunctionControl(green=green, offset=float(rng.uniform(0.0, cycle)))
+    if ew != ns:
+        return JunctionControl(green=None, offset=0.0, stop=(not ew, not ns))
+    if rng.random() < traffic.all_way_stop_probability:
+        return JunctionControl(green=None, offset=0.0, stop=(True, True))
+    major = int(rng.integers(2))
+    return JunctionControl(green=None, offset=0.0, stop=(major == 1, major == 0))
+
+
+def with_major_street(network: StreetNetwork, node: tuple[int, int], direction: int, traffic: TrafficParams,
+                      rng: np.random.Generator) -> StreetNetwork:
+    """The network with the street through `node` along `direction` made a major road: its junctions get
+    signals where a major road crosses it, and priority over the minor roads that cross it."""
+    along_x = direction % 2 == 0  # the street runs east-west: the line y = node[1]
+    major_x, major_y = dict(network.major_x), dict(network.major_y)
+    (major_y if along_x else major_x)[node[1] if along_x else node[0]] = True
+    controls = dict(network.controls)
+    for i, j in sorted(controls):
+        if (j == node[1]) if along_x else (i == node[0]):
+            controls[(i, j)] = _junction_control(major_y[j], major_x[i], traffic, rng)
     return StreetNetwork(major_x=major_x, major_y=major_y, controls=controls)
 
 
