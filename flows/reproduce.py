@@ -129,7 +129,8 @@ class ReproduceConfig(StageParams):
     seed 0 is each stage's own default."""
     seeds: int = Field(1, ge=1)
     """Training seeds run (``seed``, ``seed + 1``, ...); more than one puts every headline number on the
-    front page as mean ± std over them (stages.evaluate.seeds_report), each seed's page in ``seed-N/``."""
+    front page as mean ± std over them (stages.evaluate.seeds_report), each seed's page in ``seed-N/``. The
+    ``extra_train`` presets are trained with the first seed only."""
     clustering_forecasters: tuple[str, ...] | None = None
     """With a learned headline detector, the scan forecasters (labels, e.g. ``SPFNet``) whose clustering
     rows are kept too (None: all)."""
@@ -170,8 +171,10 @@ class ReproduceConfig(StageParams):
         return params.model_copy(update={"train": params.train.model_copy(update={"seed": params.train.seed + self.seed})})
 
     def with_seed(self, seed: int) -> ReproduceConfig:
-        """This setting as the one-seed run of ``seed``."""
-        return self.model_copy(update={"seed": seed, "seeds": 1})
+        """This setting as the one-seed run of ``seed``; the ``extra_train`` presets (reference rows) are
+        trained with the first seed only, the ``train`` preset with every seed."""
+        extra = self.extra_train if seed == self.seed else ()
+        return self.model_copy(update={"seed": seed, "seeds": 1, "extra_train": extra})
 
     def tracking_eval_params(self) -> TrackingEvalParams:
         """The tracking evaluation on the AP table's area and visibility rule."""

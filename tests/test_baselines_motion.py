@@ -7,15 +7,10 @@ from scipy.spatial.transform import Rotation
 
 from stages.baselines.icp import IcpConfig, pairwise_motions, scan_odometry
 from stages.baselines.methods import MethodConfig, forecast_scans
-from stages.baselines.motion import (
-    average_motion,
-    motion_powers,
-    relative_motions,
-    rigid_log_mean,
-    transform_points,
-)
+from stages.baselines.motion import relative_motions, rigid_log_mean
 from stages.baselines.scene_flow import SceneFlowConfig, cluster_motions
 from stages.core.errors import InputError
+from stages.geometry.ego_warp import average_motion, motion_powers, transform_points
 from stages.geometry.rangemap import get_preset
 
 SPEC = get_preset("tiny-32x512")

@@ -8,9 +8,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from stages.baselines.methods import LABELS, METHODS, ORACLE_LABELS, MethodConfig, forecast_scans
-from stages.baselines.motion import transform_points
 from stages.core.errors import InputError
 from stages.evaluate.table1 import findings, method_order, table1, table_markdown
+from stages.geometry.ego_warp import transform_points
 
 
 def pose(yaw: float, pitch: float, t: tuple[float, float, float]) -> np.ndarray:

@@ -113,7 +113,9 @@ def test_fresh_processes_give_the_same_bytes_and_seeds_a_spread(run, prefect_har
     for artifact in ArtifactStore(store_uri).ls():
         twin = again.get((artifact.stage, artifact.version))
         assert twin is not None, f"{artifact.stage}/{artifact.version} not rebuilt with the same version"
-        assert twin.manifest.files == artifact.manifest.files, f"{artifact.stage}/{artifact.version} differs"
+        differ = sorted({f.name for f in twin.manifest.files} ^ {f.name for f in artifact.manifest.files}
+                        | {a.name for a, b in zip(artifact.manifest.files, twin.manifest.files, strict=False) if a != b})
+        assert not differ, f"{artifact.stage}/{artifact.version}: {differ} differ"
     front = (tmp_path / "reports" / "small" / "README.md").read_text()
     assert "end-to-end results over 2 training seeds (0, 1)" in front and " ± " in front
     assert "[seed 1](seed-1/README.md)" in front and (tmp_path / "reports" / "small" / "seed-1" / "README.md").is_file()

@@ -25,6 +25,7 @@ from spf2_cli import run_spf2, start_spf2
 
 from schemas.rangemap_spec import RangeMapSpec
 from stages.core.store import ArtifactStore, compute_version
+from stages.core.threads import threads_key
 from stages.core.training.checkpoint import (
     CHECKPOINT_NAME,
     PREVIOUS_NAME,
@@ -67,7 +68,7 @@ def train_args(store: ArtifactStore, dataset: str, epochs: int, nproc: int) -> l
 def scratch_folder(store: ArtifactStore, dataset: str, epochs: int) -> str:
     """The work folder (checkpoints) of `train_args(..., epochs, ...)`."""
     params = get_preset("tiny", epochs=epochs, batch_size=BATCH)
-    return store.scratch_dir(STAGE, compute_version(STAGE, CODE_VERSION, params, [dataset], None))
+    return store.scratch_dir(STAGE, compute_version(STAGE, CODE_VERSION, params, [dataset], threads_key(1)))
 
 
 def start_until_checkpoint(args: list[str], folder: str) -> tuple[subprocess.Popen[str], list[psutil.Process]]:

@@ -28,7 +28,7 @@ def _small(drives: int, seed: int = 0):
 
 
 def test_presets():
-    assert set(PRESETS) == {"tiny", "kitti-like", "nuscenes-like"}
+    assert set(PRESETS) == {"tiny", "kitti-like", "nuscenes-like", "bench-world"}
     tiny = preset_params("tiny")
     assert tiny.sensor == SENSOR_PROFILES["tiny"] and tiny.drives == 3 and tiny.frames_per_drive == 60
     assert tiny.sensor.num_lasers == 32 and tiny.sensor.azimuth_steps == 512 and tiny.sensor.max_range == 80.0

@@ -11,7 +11,7 @@ import itertools
 
 import numpy as np
 
-from stages.baselines.motion import transform_points
+from stages.geometry.ego_warp import transform_points
 from stages.geometry.open3d_runtime import o3d
 from stages.geometry.registration import (
     RegistrationConfig,

@@ -28,15 +28,10 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict
 
 from stages.baselines.icp import IcpConfig, pairwise_motions, scan_odometry
-from stages.baselines.motion import (
-    average_motion,
-    motion_powers,
-    relative_motions,
-    rigid_log_mean,
-    transform_points,
-)
+from stages.baselines.motion import relative_motions, rigid_log_mean
 from stages.baselines.scene_flow import SceneFlowConfig, extrapolate_flow
 from stages.core.errors import InputError
+from stages.geometry.ego_warp import average_motion, motion_powers, transform_points
 
 Method = Literal["identity", "gt-ego", "align-icp", "est-ego", "sceneflow", "true-ego"]
 

@@ -18,7 +18,7 @@ from pydantic import BaseModel, ConfigDict
 from scipy.spatial import cKDTree
 
 from stages.baselines.icp import IcpConfig
-from stages.baselines.motion import motion_powers, transform_points
+from stages.geometry.ego_warp import motion_powers, transform_points
 from stages.geometry.open3d_runtime import o3d
 from stages.geometry.registration import register_point_to_point
 

@@ -46,7 +46,7 @@ log = logging.getLogger(__name__)
 RESULT_DIR = "result"
 RESULT_FILES = (MODEL_FILE, "curve.csv", "metrics.json")
 CURVE_FIELDS = ("epoch", "global_step", "lr", "train_loss", "train_heatmap", "train_regression",
-                "val_loss", "val_heatmap", "val_regression", "seconds")
+                "val_loss", "val_heatmap", "val_regression")
 
 
 def load_job_scans(store: ArtifactStore, job: TrainingJob) -> tuple[list[LabelledScan], list[LabelledScan]]:
@@ -142,10 +142,11 @@ class DetectorRun(ResumableRun):
         self.curve.append({
             "epoch": self.epoch + 1, "global_step": self.global_step, "lr": self.scheduler.get_last_lr()[0],
             "train_loss": means[0], "train_heatmap": means[1], "train_regression": means[2],
-            **val, "seconds": time.monotonic() - self.started,
+            **val,
         })
         if self.ctx.is_main:
-            log.info("epoch %d: train loss %.4f, val loss %.4f", self.epoch + 1, means[0], val["val_loss"])
+            log.info("epoch %d: train loss %.4f, val loss %.4f, %.0f s since the start", self.epoch + 1, means[0],
+                     val["val_loss"], time.monotonic() - self.started)
         self.finish_epoch()
 
     def evaluate(self) -> dict[str, float]:

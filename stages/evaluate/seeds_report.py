@@ -48,9 +48,15 @@ def mean_std(values: Sequence[float | None]) -> tuple[float, float] | None:
 
 
 def cell(values: Sequence[float | None], digits: int = 3) -> str:
-    """``mean ± std`` of the values, ``-`` when a seed has none."""
+    """``mean ± std`` of the values; ``value (seed N only)`` when one seed alone has one (a reference row
+    trained with the first seed only); ``-`` otherwise when a seed has none."""
     stats = mean_std(values)
-    return "-" if stats is None else f"{stats[0]:.{digits}f} ± {stats[1]:.{digits}f}"
+    if stats is not None:
+        return f"{stats[0]:.{digits}f} ± {stats[1]:.{digits}f}"
+    present = [(i, v) for i, v in enumerate(values) if v is not None and not (isinstance(v, float) and math.isnan(v))]
+    if len(present) == 1:
+        return f"{present[0][1]:.{digits}f} (seed {present[0][0]} only)"
+    return "-"
 
 
 def comparison(a: Sequence[float], b: Sequence[float]) -> tuple[float, bool]:

@@ -23,6 +23,7 @@ Definitions, for a predicted set P and a true set T (points in metres, distances
 
 import contextlib
 from collections.abc import Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from functools import cache
 from typing import Literal
 
@@ -143,30 +144,50 @@ def _valid_rows(valid: np.ndarray | None, size: int) -> list[slice | np.ndarray]
     return [slice(0, int(n)) if p else np.flatnonzero(v) for n, p, v in zip(counts, prefix, valid, strict=True)]
 
 
+def _one_openmp_thread() -> None:
+    """Thread-pool initializer: pykdtree calls of this (short-lived) thread use one OpenMP thread."""
+    _kdtree_threads().limit(limits=1)
+
+
 def _kdtree_rows(
-    query: torch.Tensor, query_valid: torch.Tensor | None, reference: torch.Tensor, reference_valid: torch.Tensor | None
+    query: torch.Tensor, query_valid: torch.Tensor | None, reference: torch.Tensor, reference_valid: torch.Tensor | None,
+    workers: int = 1,
 ) -> torch.Tensor:
     """`dense_nearest`'s contract answered with the KD-tree, one batch row at a time (CPU tensors).
 
-    Only valid queries are searched; invalid ones get index 0.
+    Only valid queries are searched; invalid ones get index 0. With `workers` > 1 the rows run on that
+    many threads (pykdtree builds and searches without the GIL), each on one OpenMP thread: tree
+    construction runs in parallel too, not only the queries. The same searches either way, so the
+    same indices.
     """
     queries, references = query.detach().numpy(), reference.detach().numpy()
     asked = _valid_rows(None if query_valid is None else query_valid.numpy(), len(queries))
     usable = _valid_rows(None if reference_valid is None else reference_valid.numpy(), len(references))
     index = np.zeros(query.shape[:2], dtype=np.int64)
-    for b, (q_at, r_at) in enumerate(zip(asked, usable, strict=True)):
+
+    def search(b: int) -> None:
+        q_at, r_at = asked[b], usable[b]
         found = _kdtree_nearest(queries[b][q_at], references[b][r_at])
         index[b, q_at] = found if isinstance(r_at, slice) else r_at[found]
+
+    if workers > 1 and len(queries) > 1:
+        with ThreadPoolExecutor(min(workers, len(queries)), initializer=_one_openmp_thread) as pool:
+            list(pool.map(search, range(len(queries))))
+    else:
+        for b in range(len(queries)):
+            search(b)
     return torch.from_numpy(index)
 
 
 def _nearest(
-    query: torch.Tensor, query_valid: torch.Tensor | None, reference: torch.Tensor, reference_valid: torch.Tensor | None
+    query: torch.Tensor, query_valid: torch.Tensor | None, reference: torch.Tensor, reference_valid: torch.Tensor | None,
+    workers: int = 1,
 ) -> torch.Tensor:
-    """(B, Q) int64 nearest valid reference of each query: on the device for CUDA tensors, else KD-tree."""
+    """(B, Q) int64 nearest valid reference of each query: on the device for CUDA tensors, else KD-tree
+    (batch rows on `workers` threads)."""
     if query.device.type == "cuda":
         return dense_nearest(query, reference, reference_valid)
-    return _kdtree_rows(query, query_valid, reference, reference_valid)
+    return _kdtree_rows(query, query_valid, reference, reference_valid, workers)
 
 
 def _masked_reduce(values: torch.Tensor, valid: torch.Tensor, reduction: Reduction) -> torch.Tensor:
@@ -206,8 +227,8 @@ def chamfer_masked(
     if pred.device.type != "cuda" and not (bool(pred_valid.any(1).all()) and bool(true_valid.any(1).all())):
         raise InputError("chamfer: a batch row has an empty point set; the Chamfer distance is undefined")
     with kdtree_workers(workers):
-        to_true = _nearest(pred, pred_valid, true, true_valid)
-        to_pred = _nearest(true, true_valid, pred, pred_valid)
+        to_true = _nearest(pred, pred_valid, true, true_valid, workers)
+        to_pred = _nearest(true, true_valid, pred, pred_valid, workers)
     forward = _masked_reduce(_directed(pred, true, to_true), pred_valid, reduction)
     backward = _masked_reduce(_directed(true, pred, to_pred), true_valid, reduction)
     return forward + backward

@@ -12,6 +12,7 @@ from typing import Literal
 from pydantic import Field, model_validator
 
 from stages.core.config import StageParams
+from stages.geometry.registration import RegistrationConfig
 
 
 class ModelConfig(StageParams):
@@ -32,10 +33,18 @@ class ModelConfig(StageParams):
     """Stacked LSTM layers of the temporal model."""
     range_scale_m: float = Field(80.0, gt=0)
     """Range maps are divided by this before the encoder and the decoder output is multiplied by it."""
-    output: Literal["absolute", "residual"] = "absolute"
+    output: Literal["absolute", "residual", "ego-residual"] = "absolute"
     """Range model: `absolute` decodes each future range map and mask outright (the paper);
     `residual` decodes a correction to the last observed range map and mask, with the output layers
-    initialised to zero so that training starts from the Identity forecast (our addition)."""
+    initialised to zero so that training starts from the Identity forecast (our addition);
+    `ego-residual` decodes, for each future step k, a correction to the last past scan warped by the
+    constant-velocity ICP ego motion of the past scans (the Align-ICP forecast, `stages.spfnet.ego`),
+    with that base range map and validity also fed to a full-resolution refining head; it starts from
+    the Align-ICP forecast (our addition)."""
+    refine_channels: int = Field(8, ge=1)
+    """ego-residual: channels of the decoders' last deconv and of the refining head that sees the base maps."""
+    ego_icp: RegistrationConfig = RegistrationConfig()
+    """ego-residual: point-to-point ICP between adjacent past scans (Align-ICP's settings)."""
     point_local: tuple[int, ...] = (8, 16, 32, 64, 128)
     """Point encoder: shared per-point MLP widths after the 3-d input (3-8-16-32-64-128)."""
     point_global: tuple[int, ...] = (256, 512, 1024)

@@ -1,4 +1,6 @@
-"""Loss curve of a training run: one row per epoch, written as CSV and drawn as PNG."""
+"""Loss curve of a training run: one row per epoch, written as CSV and drawn as PNG.
+
+It holds no wall-clock time, so the same training gives the same bytes (the log has each epoch's time)."""
 
 from __future__ import annotations
 
@@ -6,7 +8,7 @@ import csv
 import io
 
 CURVE_FIELDS = (
-    "epoch", "global_step", "lr", "train_loss", "train_chamfer", "train_l1", "train_bce", "val_cd", "seconds"
+    "epoch", "global_step", "lr", "train_loss", "train_chamfer", "train_l1", "train_bce", "val_cd"
 )
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 import pyarrow as pa
@@ -21,6 +21,9 @@ from stages.core.errors import InputError
 from stages.core.store import Artifact
 from stages.core.windows import Window, find_windows
 from stages.spfnet.config import ModelConfig, WindowConfig
+
+if TYPE_CHECKING:
+    from stages.spfnet.ego import EgoBases
 
 
 @dataclass(frozen=True)
@@ -122,7 +125,9 @@ class Batch:
 
     past_range (B, M, H, W) m; future_range (B, N, H, W) m; future_mask (B, N, H, W) bool;
     future_points: B * N raw scans (T, 3), window-major; last_points: B raw scans (the last past frame);
-    past_points (B, M, K, 3) m and past_valid (B, M, K) bool: the past scans padded (point model only).
+    past_points (B, M, K, 3) m and past_valid (B, M, K) bool: the past scans padded (point model only);
+    base_range (B, N, H, W) m and base_mask (B, N, H, W) bool: the last past scan warped to each future
+    frame by the ICP ego motion of the past scans (`stages.spfnet.ego`; ego-residual model only).
     """
 
     past_range: np.ndarray
@@ -132,6 +137,8 @@ class Batch:
     last_points: list[np.ndarray]
     past_points: np.ndarray | None
     past_valid: np.ndarray | None
+    base_range: np.ndarray | None = None
+    base_mask: np.ndarray | None = None
 
 
 def subsample_evenly(points: np.ndarray, limit: int) -> np.ndarray:
@@ -154,10 +161,17 @@ def _pad_clouds(clouds: list[np.ndarray], limit: int) -> tuple[np.ndarray, np.nd
 
 
 class WindowSet:
-    """All windows of some sequences, and batches of them."""
+    """All windows of some sequences, and batches of them.
 
-    def __init__(self, sequences: Sequence[FrameSource], window: WindowConfig, stride: int) -> None:
+    ego: the cached ICP motions of these sequences (`stages.spfnet.ego.EgoBases`), needed to batch
+    for the ego-residual model.
+    """
+
+    def __init__(
+        self, sequences: Sequence[FrameSource], window: WindowConfig, stride: int, ego: EgoBases | None = None
+    ) -> None:
         self.sequences = {s.name: s for s in sequences}
+        self.ego = ego
         self.windows: list[Window] = [
             w
             for s in sequences
@@ -170,7 +184,8 @@ class WindowSet:
         return len(self.windows)
 
     def batch(self, indices: Sequence[int], cfg: ModelConfig) -> Batch:
-        """The windows `indices` as a `Batch` (past point clouds only for the point model)."""
+        """The windows `indices` as a `Batch` (past point clouds only for the point model, base maps only
+        for the ego-residual model)."""
         windows = [self.windows[i] for i in indices]
         seqs = [self.sequences[w.sequence] for w in windows]
         past = [list(w.past_rows) for w in windows]
@@ -181,6 +196,12 @@ class WindowSet:
             padded, valid = _pad_clouds(clouds, cfg.max_input_points)
             past_points = padded.reshape(len(windows), len(past[0]), -1, 3)
             past_valid = valid.reshape(len(windows), len(past[0]), -1)
+        base_range = base_mask = None
+        if cfg.output == "ego-residual":
+            if self.ego is None:
+                raise ValueError("the ego-residual model needs a WindowSet with ego motions (EgoBases)")
+            bases = [self.ego.window_base(s, w) for s, w in zip(seqs, windows, strict=True)]
+            base_range, base_mask = np.stack([b[0] for b in bases]), np.stack([b[1] for b in bases])
         return Batch(
             past_range=np.stack([s.range_rows(rows) for s, rows in zip(seqs, past, strict=True)]),
             future_range=np.stack([s.range_rows(rows) for s, rows in zip(seqs, future, strict=True)]),
@@ -189,4 +210,6 @@ class WindowSet:
             last_points=[s.points(w.origin_row) for s, w in zip(seqs, windows, strict=True)],
             past_points=past_points,
             past_valid=past_valid,
+            base_range=base_range,
+            base_mask=base_mask,
         )

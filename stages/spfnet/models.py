@@ -5,7 +5,9 @@ Two variants, both sized by `ModelConfig`:
 - range model (Ours+RM): range map 1 x H x W -> 8 x (conv + BN + ReLU) -> final conv -> feature F;
   a 2-layer LSTM (hidden F) reads the M past features and produces N future features
   autoregressively; two decoders mirror the encoder (deconv + BN + ReLU) and produce the future range
-  map (metres) and the range-mask logits, each H x W.
+  map (metres) and the range-mask logits, each H x W (`absolute`), corrections to the last past map
+  (`residual`) or corrections to the ego-warped last scan, refined at full resolution with those
+  base maps as extra inputs (`ego-residual`).
 - point model (Ours+Point): PointNet-style encoder (shared MLP 3-8-16-32-64-128, max-pool, concat to
   256, MLP 256-256-512-1024, max-pool) over a variable number of points (padding + mask), the same
   LSTM, and an MLP decoder to K x 3 points.
@@ -94,13 +96,14 @@ def _deconv(
 
 
 class RangeDecoder(nn.Module):
-    """Feature (B, F) -> one map (B, H, W): the encoder mirrored.
+    """Feature (B, F) -> one map (B, H, W), or full-resolution features (B, C, H, W): the encoder mirrored.
 
     deconv + BN + ReLU from F x 1 x 1 to the last encoder shape, then one deconv + BN + ReLU per
-    encoder layer back up, except the last, which is a plain deconv to 1 channel (the output).
+    encoder layer back up, except the last, which is a plain deconv to 1 channel (the output) or,
+    with ``hidden_output = C``, a deconv + BN + ReLU to C channels for a refining head (`BaseRefiner`).
     """
 
-    def __init__(self, cfg: ModelConfig, grid: tuple[int, int]) -> None:
+    def __init__(self, cfg: ModelConfig, grid: tuple[int, int], hidden_output: int | None = None) -> None:
         super().__init__()
         shapes = encoder_shapes(cfg, grid)
         c_last, h_last, w_last = shapes[-1]
@@ -109,11 +112,13 @@ class RangeDecoder(nn.Module):
             nn.BatchNorm2d(c_last),
             nn.ReLU(inplace=True),
         )
+        self.hidden_output = hidden_output
         blocks: list[nn.Module] = []
         for i in range(len(cfg.channels), 0, -1):
             (c_out, h_out, w_out), (c_in, h_in, w_in) = shapes[i - 1], shapes[i]
+            c_out = hidden_output if i == 1 and hidden_output is not None else c_out
             deconv = _deconv(c_in, c_out, cfg.kernel_size, cfg.strides[i - 1], (h_in, w_in), (h_out, w_out))
-            if i > 1:
+            if i > 1 or hidden_output is not None:
                 blocks.append(nn.Sequential(deconv, nn.BatchNorm2d(c_out), nn.ReLU(inplace=True)))
             else:
                 deconv.bias = nn.Parameter(torch.zeros(c_out))
@@ -122,7 +127,31 @@ class RangeDecoder(nn.Module):
 
     def forward(self, feature: torch.Tensor) -> torch.Tensor:
         hidden = self.layers[:-1](self.head(feature[:, :, None, None]))
+        if self.hidden_output is not None:
+            return self.layers[-1](hidden)
         return full_precision(self.layers[-1], hidden).squeeze(1)
+
+
+class BaseRefiner(nn.Module):
+    """Full-resolution head of the ego-residual model: a correction (B, H, W) from the decoder's
+    features (B, C, H, W) and the base maps (B, 2, H, W) (base range / range_scale_m, base validity).
+
+    3x3 conv + BN + ReLU on the concatenation, then a 3x3 conv to one channel whose weights and bias
+    start at zero (so an untrained model predicts no correction). Each output pixel sees the base
+    maps in a 5 x 5 neighbourhood, so corrections can be local (fill a pixel that the warp left empty
+    from its neighbours, drop an occluded one).
+    """
+
+    def __init__(self, channels: int) -> None:
+        super().__init__()
+        self.hidden = _conv_block(channels + 2, channels, 3, (1, 1))
+        self.out = nn.Conv2d(channels, 1, 3, padding=1)
+        nn.init.zeros_(self.out.weight)
+        nn.init.zeros_(self.out.bias)
+
+    def forward(self, features: torch.Tensor, base: torch.Tensor) -> torch.Tensor:
+        hidden = self.hidden(torch.cat([features, base.to(features.dtype)], dim=1))
+        return full_precision(self.out, hidden).squeeze(1)
 
 
 class Temporal(nn.Module):
@@ -147,15 +176,23 @@ class Temporal(nn.Module):
 
 
 RESIDUAL_MASK_LOGIT = 3.0
-"""Residual output: mask logit of the last observed scan's valid (+) and empty (-) pixels (p = 0.95 / 0.05)."""
+"""Residual outputs: mask logit of the base's valid (+) and empty (-) pixels (p = 0.95 / 0.05)."""
+
+
+def base_mask_logits(valid: torch.Tensor) -> torch.Tensor:
+    """Mask logits of a base map: +RESIDUAL_MASK_LOGIT where valid (bool tensor), -RESIDUAL_MASK_LOGIT elsewhere."""
+    return torch.where(valid, RESIDUAL_MASK_LOGIT, -RESIDUAL_MASK_LOGIT)
 
 
 class RangeSPFNet(nn.Module):
     """Range-map SPFNet: past range maps (B, M, H, W) m -> future range (B, N, H, W) m and mask logits.
 
-    With ``cfg.output == "residual"`` the decoders predict corrections to the last past range map and
-    its mask; their output layers start at zero, so an untrained model is the Identity forecast.
-    ``grid`` = (H, W) comes from the range-map spec of the data.
+    ``cfg.output``: `absolute` decodes the maps (the paper). `residual`: the decoders predict
+    corrections to the last past range map and its mask; their output layers start at zero, so an
+    untrained model is the Identity forecast. `ego-residual`: the corrections are to the base maps
+    (the last past scan warped to each future frame by the past ICP ego motion, `stages.spfnet.ego`),
+    made by a `BaseRefiner` per decoder that also sees the base maps; an untrained model is the
+    Align-ICP forecast. ``grid`` = (H, W) comes from the range-map spec of the data.
     """
 
     def __init__(self, cfg: ModelConfig, grid: tuple[int, int]) -> None:
@@ -163,24 +200,47 @@ class RangeSPFNet(nn.Module):
         self.cfg = cfg
         self.encoder = RangeEncoder(cfg, grid)
         self.temporal = Temporal(cfg)
-        self.range_decoder = RangeDecoder(cfg, grid)
-        self.mask_decoder = RangeDecoder(cfg, grid)
+        hidden = cfg.refine_channels if cfg.output == "ego-residual" else None
+        self.range_decoder = RangeDecoder(cfg, grid, hidden)
+        self.mask_decoder = RangeDecoder(cfg, grid, hidden)
         if cfg.output == "residual":
             for decoder in (self.range_decoder, self.mask_decoder):
                 nn.init.zeros_(decoder.layers[-1].weight)
+        if cfg.output == "ego-residual":
+            self.range_refiner = BaseRefiner(cfg.refine_channels)
+            self.mask_refiner = BaseRefiner(cfg.refine_channels)
 
-    def forward(self, past_range: torch.Tensor, future: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """past_range (B, M, H, W) metres -> (range (B, N, H, W) metres, mask logits (B, N, H, W))."""
+    def forward(
+        self,
+        past_range: torch.Tensor,
+        future: int,
+        base_range: torch.Tensor | None = None,
+        base_mask: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """past_range (B, M, H, W) metres -> (range (B, N, H, W) metres, mask logits (B, N, H, W)).
+
+        base_range (B, N, H, W) metres and base_mask (B, N, H, W) bool: the ego-residual model's base
+        maps (`stages.spfnet.data.Batch`), required by it and unused by the others.
+        """
         batch, past, height, width = past_range.shape
         scale = self.cfg.range_scale_m
         features = self.encoder((past_range / scale).reshape(batch * past, 1, height, width))
         futures = self.temporal(features.reshape(batch, past, -1), future).reshape(batch * future, -1)
-        range_map = self.range_decoder(futures).reshape(batch, future, height, width) * scale
-        mask_logits = self.mask_decoder(futures).reshape(batch, future, height, width)
+        shape = (batch, future, height, width)
+        if self.cfg.output == "ego-residual":
+            if base_range is None or base_mask is None:
+                raise ValueError("the ego-residual SPFNet needs base_range and base_mask")
+            base = torch.stack([base_range / scale, base_mask.to(base_range.dtype)], dim=2)
+            base = base.reshape(batch * future, 2, height, width)
+            correction = self.range_refiner(self.range_decoder(futures), base).reshape(shape)
+            logits = self.mask_refiner(self.mask_decoder(futures), base).reshape(shape)
+            return correction * scale + base_range, logits + base_mask_logits(base_mask)
+        range_map = self.range_decoder(futures).reshape(shape) * scale
+        mask_logits = self.mask_decoder(futures).reshape(shape)
         if self.cfg.output == "residual":
             last = past_range[:, -1:]
             range_map = range_map + last
-            mask_logits = mask_logits + torch.where(last > 0, RESIDUAL_MASK_LOGIT, -RESIDUAL_MASK_LOGIT)
+            mask_logits = mask_logits + base_mask_logits(last > 0)
         return range_map, mask_logits
 
 

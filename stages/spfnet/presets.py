@@ -8,8 +8,10 @@ map itself (our addition). The `tiny` preset uses the residual output because it
 forecast, which matters at a demo budget: after 228 steps (8 simulated tiny drives, 6 epochs of batch
 8, lr 1e-3 cosine to zero) the paper's absolute output stood at validation CD 10.3 m^2 against
 Identity's 1.02 and the residual one at 0.81 - an under-trained absolute model (an overfit run of it
-kept falling, and a per-pixel mean map scores 8.43), not a limit of the paper's decoder. The `bench`
-preset trains both decoders for the same budget (stages/spfnet/README.md).
+kept falling, and a per-pixel mean map scores 8.43), not a limit of the paper's decoder. `tiny-ego` is
+`tiny` with the ego-residual output (corrections to the last scan warped by the past ICP ego motion,
+so it starts at the Align-ICP forecast). The `bench` presets train the absolute, residual and
+ego-residual decoders for the same budget (stages/spfnet/README.md).
 """
 
 from __future__ import annotations
@@ -68,6 +70,12 @@ PRESETS: dict[str, TrainParams] = {
     "tiny": TrainParams(
         preset="tiny", model=TINY_MODEL, window=WindowConfig(past=5, future=5, stride=1), optim=TINY_OPTIM
     ),
+    "tiny-ego": TrainParams(
+        preset="tiny-ego",
+        model=TINY_MODEL.model_copy(update={"output": "ego-residual"}),
+        window=WindowConfig(past=5, future=5, stride=1),
+        optim=TINY_OPTIM,
+    ),
     **{
         f"bench-{output}": TrainParams(
             preset=f"bench-{output}",
@@ -75,7 +83,7 @@ PRESETS: dict[str, TrainParams] = {
             window=WindowConfig(past=10, future=10, stride=1, val_stride=2),
             optim=BENCH_OPTIM,
         )
-        for output in ("absolute", "residual")
+        for output in ("absolute", "residual", "ego-residual")
     },
     "tiny-point": TrainParams(
         preset="tiny-point",

@@ -4,9 +4,12 @@
     inference (GPU when there is one) --> N future range maps + masks per window --> forecasts shards
 
 The range model's prediction is its range map where sigmoid(mask logit) exceeds the training
-threshold (zero elsewhere); the point model's K x 3 points are projected to range maps with the
-dataset's spec, so both are scored by the same evaluator as the baselines. The dataset's range-map
-spec must be the one the model was trained on.
+threshold (zero elsewhere), in the sensor frame of each future frame for the ego-residual model
+(like the baselines; its base maps come from ICP motions between adjacent past scans, estimated
+once per sequence and worker and sliced for each shard: the same values as in training); the
+point model's K x 3 points are projected to range maps with the dataset's spec, so both are scored
+by the same evaluator as the baselines. The dataset's range-map spec must be the one the model was
+trained on.
 """
 
 from __future__ import annotations
@@ -27,8 +30,10 @@ from stages.core.errors import InputError
 from stages.core.shards import Shard, plan_shards, shard_frame_rows, write_shard_tables
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
 from stages.geometry.rangemap import project
+from stages.geometry.registration import RegistrationConfig
 from stages.spfnet.checkpoint import TrainedModel, load_trained_model
-from stages.spfnet.data import Batch, WindowSet, sequence_arrays
+from stages.spfnet.data import Batch, SequenceArrays, WindowSet, read_sequence, sequence_arrays
+from stages.spfnet.ego import EgoBases, estimate_motions
 from stages.spfnet.losses import mask_logit_threshold
 
 CODE_VERSION = "1"
@@ -54,7 +59,11 @@ class ScanForecastParams(DaskParams):
 
 def method_label(trained: TrainedModel, params: ScanForecastParams) -> str:
     """The report name of the forecasts."""
-    return params.label or ("SPFNet-RM" if trained.params.model.kind == "range" else "SPFNet-Point")
+    if params.label:
+        return params.label
+    if trained.params.model.kind == "point":
+        return "SPFNet-Point"
+    return "SPFNet-RM-Ego" if trained.params.model.output == "ego-residual" else "SPFNet-RM"
 
 
 def check_compatible(trained: TrainedModel, model_version: str, dataset: DatasetView) -> None:
@@ -76,13 +85,40 @@ def _cached_model(store_uri: str, model_version: str, device: str) -> TrainedMod
     return load_trained_model(ArtifactStore(store_uri).get(model_version), device)
 
 
+@lru_cache(maxsize=64)
+def _sequence_motions(
+    store_uri: str, sequence_version: str, config: RegistrationConfig, max_gap_factor: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Sorted frames (F,) and ICP motions (F-1, 4, 4) of a whole sequence, estimated once per worker."""
+    sequence = read_sequence(ArtifactStore(store_uri).get(sequence_version))
+    return sequence.frames, estimate_motions(sequence, config, max_gap_factor)
+
+
+def shard_ego(store: ArtifactStore, trained: TrainedModel, shard: Shard, arrays: SequenceArrays) -> EgoBases:
+    """The ego bases of a shard's frames: the whole sequence's cached motions, sliced to its rows."""
+    frames, motions = _sequence_motions(store.uri, shard.sequence_version, trained.params.model.ego_icp,
+                                        trained.params.window.max_gap_factor)
+    start = int(np.searchsorted(frames, arrays.frames[0]))
+    if not np.array_equal(frames[start : start + len(arrays.frames)], arrays.frames):
+        raise RuntimeError(f"shard {shard.index}: its frames are not a run of the sequence's frames")
+    sliced = motions[start : start + len(arrays.frames) - 1]
+    return EgoBases(trained.spec, trained.params.window.future, {arrays.name: sliced})
+
+
+def _tensor(array: np.ndarray | None, device: str) -> torch.Tensor | None:
+    """A Batch array on `device` (None stays None)."""
+    return None if array is None else torch.from_numpy(array).to(device)
+
+
 def predict(trained: TrainedModel, batch: Batch, future: int, device: str) -> tuple[np.ndarray, np.ndarray]:
     """Future range maps (B, N, H, W) float32 metres and masks (B, N, H, W) bool of one Batch."""
     cfg, spec = trained.params.model, trained.spec
     with torch.no_grad():
         if cfg.kind == "range":
-            past = torch.from_numpy(batch.past_range).to(device)
-            pred_range, logits = trained.model(past, future)
+            pred_range, logits = trained.model(
+                _tensor(batch.past_range, device), future, _tensor(batch.base_range, device),
+                _tensor(batch.base_mask, device),
+            )
             threshold = mask_logit_threshold(trained.params.optim.mask_threshold)
             mask = (logits.float() > threshold) & (pred_range.float() > 0)
             ranges = torch.where(mask, pred_range.float(), torch.zeros_like(pred_range.float()))
@@ -107,7 +143,8 @@ def forecast_shard(store: ArtifactStore, params: ScanForecastParams, model_versi
         "points.parquet", columns=["frame", "x", "y", "z"], filters=[("frame", ">=", lo), ("frame", "<=", hi)]
     )
     arrays = sequence_arrays(shard.windows[0].sequence, frames_table, points_table)
-    windows = WindowSet([arrays], window, params.stride)
+    ego = shard_ego(store, trained, shard, arrays) if trained.params.model.output == "ego-residual" else None
+    windows = WindowSet([arrays], window, params.stride, ego)
     if len(windows) != len(shard.windows):
         raise RuntimeError(f"shard {shard.index}: {len(windows)} windows in its frames, planned {len(shard.windows)}")
     future = window.future

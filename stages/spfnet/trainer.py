@@ -36,6 +36,7 @@ from stages.spfnet.checkpoint import MODEL_FILE, model_payload
 from stages.spfnet.config import TrainParams
 from stages.spfnet.curves import curve_csv, curve_png
 from stages.spfnet.data import Batch, FrameSource, WindowSet
+from stages.spfnet.ego import EgoBases
 from stages.spfnet.losses import LossTerms, point_losses, range_losses, select_clouds
 from stages.spfnet.models import build_model
 from stages.spfnet.streaming import stream_sequences
@@ -44,6 +45,16 @@ log = logging.getLogger(__name__)
 
 RESULT_DIR = "result"
 RESULT_FILES = ("model.pt", "curve.csv", "curve.png", "metrics.json")
+
+def search_threads() -> int:
+    """Threads of the loss's KD-tree searches: this process's share of the node's cores, at least torch's threads.
+
+    The searches run between the forward and the backward pass, while torch's own threads wait, so
+    they may use every core given to this process (the cores it may run on / LOCAL_WORLD_SIZE).
+    """
+    cores = len(os.sched_getaffinity(0)) // max(1, int(os.environ.get("LOCAL_WORLD_SIZE", "1")))
+    return max(1, torch.get_num_threads(), cores)
+
 
 def _tensor_batch(batch: Batch, device: torch.device) -> dict[str, Any]:
     """The numpy `Batch` as tensors on `device` (clouds as lists of (T, 3) tensors)."""
@@ -56,6 +67,8 @@ def _tensor_batch(batch: Batch, device: torch.device) -> dict[str, Any]:
         "future_mask": put(batch.future_mask),
         "past_points": put(batch.past_points),
         "past_valid": put(batch.past_valid),
+        "base_range": put(batch.base_range),
+        "base_mask": put(batch.base_mask),
         "future_points": [put(p) for p in batch.future_points],
         "last_points": [put(p) for p in batch.last_points],
     }
@@ -80,7 +93,7 @@ class TrainingRun(ResumableRun):
     ) -> None:
         self.params, self.workdir, self.ctx = params, workdir, ctx
         self.future = params.window.future
-        self.workers = max(1, torch.get_num_threads())
+        self.workers = search_threads()
         torch.manual_seed(params.optim.seed)
         np.random.seed(params.optim.seed)
         dataset = load_dataset(store, dataset_version)
@@ -89,8 +102,12 @@ class TrainingRun(ResumableRun):
         train_names, val_names = split_by_sequence(
             [s.name for s in sequences], params.window.val_fraction, params.optim.seed
         )
-        self.train_set = WindowSet([s for s in sequences if s.name in train_names], params.window, params.window.stride)
-        self.val_set = WindowSet([s for s in sequences if s.name in val_names], params.window, params.window.val_stride)
+        ego = EgoBases.estimate(sequences, self.spec, params.window, params.model.ego_icp) \
+            if params.model.output == "ego-residual" else None
+        self.train_set = WindowSet([s for s in sequences if s.name in train_names], params.window,
+                                   params.window.stride, ego)
+        self.val_set = WindowSet([s for s in sequences if s.name in val_names], params.window,
+                                 params.window.val_stride, ego)
         if len(self.val_set) == 0:
             raise InputError(f"validation sequences {val_names} hold no window of {params.window.past}+{self.future} frames")
         self.sampler = EpochSampler(
@@ -112,11 +129,15 @@ class TrainingRun(ResumableRun):
         return autocast(self.amp_dtype)
 
     # ---- training ----------------------------------------------------------------------------
+    def range_forward(self, tb: dict[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
+        """The range model on a tensor batch: (range (B, N, H, W) m, mask logits (B, N, H, W))."""
+        return self.model(tb["past_range"], self.future, tb["base_range"], tb["base_mask"])
+
     def losses(self, tb: dict[str, Any]) -> LossTerms:
         """Forward pass and objective of one local batch."""
         with self._autocast():
             if self.params.model.kind == "range":
-                pred_range, mask_logits = self.model(tb["past_range"], self.future)
+                pred_range, mask_logits = self.range_forward(tb)
             else:
                 pred_points = self.model(tb["past_points"], tb["past_valid"], self.future)
         if self.params.model.kind == "range":
@@ -160,10 +181,10 @@ class TrainingRun(ResumableRun):
             "epoch": self.epoch + 1, "global_step": self.global_step, "lr": self.scheduler.get_last_lr()[0],
             "train_loss": means[0], "train_chamfer": means[1], "train_l1": means[2],
             "train_bce": means[3], "val_cd": val["val_cd"],
-            "seconds": time.monotonic() - self.started,
         })
         if self.ctx.is_main:
-            log.info("epoch %d: train loss %.4f, val CD %.4f m^2", self.epoch + 1, means[0], val["val_cd"])
+            log.info("epoch %d: train loss %.4f, val CD %.4f m^2, %.0f s since the start", self.epoch + 1, means[0],
+                     val["val_cd"], time.monotonic() - self.started)
         self.finish_epoch()
 
     # ---- validation --------------------------------------------------------------------------
@@ -173,7 +194,7 @@ class TrainingRun(ResumableRun):
             if self.params.model.kind == "point":
                 points = self.model(tb["past_points"], tb["past_valid"], self.future).float()
                 return list(points.reshape(-1, points.shape[-2], 3)), 0
-            pred_range, mask_logits = self.model(tb["past_range"], self.future)
+            pred_range, mask_logits = self.range_forward(tb)
         height, width = pred_range.shape[-2:]
         xyz = unproject_torch(pred_range.float().clamp(min=0).reshape(-1, height, width), self.spec)
         clouds, _ = select_clouds(xyz, mask_logits.float().reshape(-1, height, width), self.params.optim.mask_threshold)
@@ -181,12 +202,22 @@ class TrainingRun(ResumableRun):
         origin = torch.zeros(1, 3, device=xyz.device)
         return [c if len(c) else origin for c in clouds], empty
 
+    def base_clouds(self, tb: dict[str, Any]) -> list[torch.Tensor]:
+        """The B * N base clouds of an ego-residual batch (its zero-correction forecast), origin if empty."""
+        height, width = tb["base_range"].shape[-2:]
+        xyz = unproject_torch(tb["base_range"].reshape(-1, height, width), self.spec)
+        clouds = [x[m] for x, m in zip(xyz, tb["base_mask"].reshape(-1, height, width), strict=True)]
+        origin = torch.zeros(1, 3, device=xyz.device)
+        return [c if len(c) else origin for c in clouds]
+
     def evaluate(self, identity: bool) -> dict[str, Any]:
-        """Validation CD (mean form, m^2) of SPFNet (and of Identity), per future step and overall."""
+        """Validation CD (mean form, m^2) of SPFNet (and of Identity, and of the ego-residual model's base
+        maps: Align-ICP with the cached motions), per future step and overall."""
         self.model.eval()
         local = self.params.optim.batch_size // self.ctx.world
         mine = list(range(self.ctx.rank, len(self.val_set), self.ctx.world))
-        sums = torch.zeros(3, self.future, dtype=torch.float64)  # model cd, identity cd, windows
+        with_base = identity and self.params.model.output == "ego-residual"
+        sums = torch.zeros(4, self.future, dtype=torch.float64)  # model cd, identity cd, base cd, windows
         empty = torch.zeros(1, dtype=torch.float64)
         chunks = [mine[start : start + local] for start in range(0, len(mine), local)]
         for indices, batch in prefetched(chunks, lambda chunk: self.val_set.batch(chunk, self.params.model)):
@@ -199,15 +230,21 @@ class TrainingRun(ResumableRun):
                     repeated = [p for p in tb["last_points"] for _ in range(self.future)]
                     ident = chamfer_batch(repeated, tb["future_points"], "mean", self.workers)
                     sums[1] += ident.reshape(-1, self.future).double().cpu().sum(0)
-            sums[2] += len(indices)
+                if with_base:
+                    base = chamfer_batch(self.base_clouds(tb), tb["future_points"], "mean", self.workers)
+                    sums[2] += base.reshape(-1, self.future).double().cpu().sum(0)
+            sums[3] += len(indices)
             empty += n_empty
         sums, empty = all_reduce_sum(sums.to(self.ctx.device)).cpu(), all_reduce_sum(empty.to(self.ctx.device)).cpu()
-        per_step = (sums[0] / sums[2]).tolist()
-        result = {"val_cd": float(np.mean(per_step)), "val_cd_per_step": per_step, "val_windows": int(sums[2, 0]),
+        per_step = (sums[0] / sums[3]).tolist()
+        result = {"val_cd": float(np.mean(per_step)), "val_cd_per_step": per_step, "val_windows": int(sums[3, 0]),
                   "empty_predictions": int(empty.item())}
         if identity:
-            ident_steps = (sums[1] / sums[2]).tolist()
+            ident_steps = (sums[1] / sums[3]).tolist()
             result |= {"identity_val_cd": float(np.mean(ident_steps)), "identity_val_cd_per_step": ident_steps}
+        if with_base:
+            base_steps = (sums[2] / sums[3]).tolist()
+            result |= {"ego_base_val_cd": float(np.mean(base_steps)), "ego_base_val_cd_per_step": base_steps}
         return result
 
     # ---- result ------------------------------------------------------------------------------

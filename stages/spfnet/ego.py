@@ -1,0 +1,61 @@
+"""Ego-compensated bases of the `ego-residual` SPFNet: Align-ICP's forecast of each window, as range maps.
+
+For a window with past rows p_0..p_{M-1} (origin p_{M-1}) the base of future step k is the origin's
+raw scan warped by the k-th power of the mean ICP motion between its adjacent past scans, projected
+with the dataset's spec (`stages.geometry.ego_warp.warped_range_maps`): a range map and its validity
+in the predicted sensor frame of frame t0 + k, built from past scans only. The ICP motions of every
+adjacent pair are estimated once per sequence (`estimate_motions`) and cached in `EgoBases`, so a
+training or forecast batch only warps and projects (B x N projections of one scan, no ICP).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+from schemas.rangemap_spec import RangeMapSpec
+from stages.core.windows import Window, contiguous_steps
+from stages.geometry.ego_warp import adjacent_motions, warped_range_maps
+from stages.geometry.registration import RegistrationConfig
+from stages.spfnet.config import WindowConfig
+from stages.spfnet.data import FrameSource
+
+
+def estimate_motions(source: FrameSource, config: RegistrationConfig, max_gap_factor: float) -> np.ndarray:
+    """ICP motions (F-1, 4, 4) between the adjacent rows of one sequence (NaN across a gap).
+
+    Motion i maps row i's scan into row i + 1's sensor frame and depends on rows 0..i+1 only.
+    """
+    regular = contiguous_steps(source.frames, source.timestamps, max_gap_factor)
+    return adjacent_motions(source.points, regular, config)
+
+
+@dataclass(frozen=True)
+class EgoBases:
+    """Cached per-sequence ICP motions and the range-map spec: builds each window's base maps.
+
+    motions[name]: (F-1, 4, 4) of that sequence's sorted rows (`estimate_motions`); future: N.
+    """
+
+    spec: RangeMapSpec
+    future: int
+    motions: dict[str, np.ndarray]
+
+    @classmethod
+    def estimate(
+        cls, sequences: Iterable[FrameSource], spec: RangeMapSpec, window: WindowConfig, config: RegistrationConfig
+    ) -> EgoBases:
+        """Register every adjacent pair of every sequence once (the only ICP the model ever runs)."""
+        motions = {s.name: estimate_motions(s, config, window.max_gap_factor) for s in sequences}
+        return cls(spec, window.future, motions)
+
+    def window_base(self, source: FrameSource, window: Window) -> tuple[np.ndarray, np.ndarray]:
+        """Base range (N, H, W) float32 metres and validity (N, H, W) bool of one window.
+
+        Reads only the origin's scan and the cached motions between the window's past rows.
+        """
+        past = window.past_rows
+        motions = self.motions[source.name][past[0] : past[-1]]
+        return warped_range_maps(source.points(window.origin_row), motions, self.future, self.spec)
