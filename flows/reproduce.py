@@ -206,7 +206,8 @@ TINY_CLUSTERING = ReproduceConfig(
     simulate="tiny",
     drives=6,
     range_map="tiny-32x512",
-    train="tiny",
+    train="tiny-ego",
+    extra_train=("tiny",),
     test_sequences=1,
     horizons=(0.5,),
     emd_points=1024,
@@ -225,21 +226,24 @@ KITTI_1S = ReproduceConfig(
     detector_preset="kitti",
 )
 PRESETS: dict[str, ReproduceConfig] = {
-    # tiny: the demo that runs all of it. The learned pillar detector (pretrained on the training drives,
-    # fine-tuned on SPFNet's forecasts of them) is the headline; the clustering detector's rows stay.
+    # tiny: the demo that runs all of it, over 3 training seeds. SPFNet is the ego-compensated residual model
+    # (tiny-ego), chosen on validation drives (not the test drive): at the tiny budget it reached validation CD
+    # 0.601 against the Identity-residual model's 0.738 and Identity's 0.731 (8 tiny drives, 2 held out, seed 0,
+    # stages/spfnet/README.md); the residual model stays as a reference row (first seed only). The learned pillar
+    # detector (pretrained on the training drives, fine-tuned on SPFNet's forecasts of them) is the headline;
+    # the clustering detector's rows stay.
     "tiny": TINY,
     # tiny-clustering: the same scans, SPFNet and baselines with only the label-free clustering detector.
     "tiny-clustering": TINY_CLUSTERING,
-    # bench: the 1 s horizon (M = N = 10 at 10 Hz) on 24 tiny-sensor drives (4 test, 20 for training of which
-    # SPFNet holds 20% out for validation: 16 training drives), both decoders at the same budget
-    # (stages.spfnet.presets.BENCH_OPTIM), Table 1 against all five baselines; clustering detector. The
-    # residual decoder comes first, so it feeds SPF2's trajectory rows: at this budget the paper's absolute
-    # decoder is still far above Identity (CD 8.27 against 0.72 on the test drives, main 9aa7f86, seed 0, on the
-    # flat `tiny` world of then). The drives are the `bench-world` simulate preset: the tiny sensor in a world
-    # where ego motion matters (terrain, near structure, a moving ego; benchmarks/motion_world.py).
+    # bench: the 1 s horizon (M = N = 10 at 10 Hz) on 24 drives of the `bench-world` simulate preset (the tiny
+    # sensor in a world where ego motion matters: terrain, near structure, a moving ego; benchmarks/
+    # motion_world.py), 4 test, 20 for training of which SPFNet holds 20% out for validation (16 training
+    # drives); three decoders at the same budget (stages.spfnet.presets.BENCH_OPTIM): the ego-compensated
+    # residual one first (it feeds SPF2's trajectory rows, 3 seeds), the Identity-residual and the paper's
+    # absolute decoder as reference rows (first seed); Table 1 against the five baselines and True-Ego (oracle).
     "bench": variant(
-        TINY_CLUSTERING, simulate="bench-world", range_map="tiny-32x512", drives=24, train="bench-residual",
-        extra_train=("bench-absolute",), test_sequences=4, horizons=(1.0,),
+        TINY_CLUSTERING, simulate="bench-world", range_map="tiny-32x512", drives=24, train="bench-ego-residual",
+        extra_train=("bench-residual", "bench-absolute"), test_sequences=4, horizons=(1.0,),
     ),
     "kitti-1s": KITTI_1S,
     "kitti-3s": variant(KITTI_1S, train="kitti-3s", horizons=(1.0, 3.0)),

@@ -1,4 +1,4 @@
-"""The `bench` end-to-end preset: the 1 s horizon, >= 16 training drives, both decoders at one budget."""
+"""The `bench` end-to-end preset: the 1 s horizon, >= 16 training drives, three decoders at one budget."""
 
 from __future__ import annotations
 
@@ -10,12 +10,13 @@ from flows.reproduce import PRESETS, ReproduceConfig
 from stages.spfnet.presets import BENCH_OPTIM, get_preset
 
 
-def test_bench_trains_both_decoders_on_16_drives_at_the_1s_horizon():
+def test_bench_trains_three_decoders_on_16_drives_at_the_1s_horizon():
     bench = PRESETS["bench"]
     simulate = bench.simulate_params()
-    residual, absolute = bench.all_train_params()  # the first feeds SPF2's trajectory rows
-    assert (residual.model.output, absolute.model.output) == ("residual", "absolute")
-    assert absolute.optim == residual.optim == BENCH_OPTIM  # the same budget for both
+    ego, residual, absolute = bench.all_train_params()  # the first feeds SPF2's trajectory rows
+    assert (ego.model.output, residual.model.output, absolute.model.output) == ("ego-residual", "residual", "absolute")
+    assert ego.optim == absolute.optim == residual.optim == BENCH_OPTIM  # the same budget for all
+    assert bench.seeds == 3 and bench.with_seed(1).extra_train == ()  # 3 seeds of the first, one of the others
     assert BENCH_OPTIM.lr_schedule == "constant"
     for params in (absolute, residual):
         assert (params.window.past, params.window.future) == (10, 10)  # M = N = 10
