@@ -127,6 +127,9 @@ class ReproduceConfig(StageParams):
     seed: int = Field(0, ge=0)
     """Seed of every seeded stage (SPFNet, the learned detector and its fine-tuning, the trajectory LSTMs):
     seed 0 is each stage's own default."""
+    train_extra: bool = True
+    """Whether this run trains the ``extra_train`` presets (a multi-seed run trains them with its first seed
+    only); their forecasts keep the same labels either way."""
     seeds: int = Field(1, ge=1)
     """Training seeds run (``seed``, ``seed + 1``, ...); more than one puts every headline number on the
     front page as mean ± std over them (stages.evaluate.seeds_report), each seed's page in ``seed-N/``. The
@@ -173,8 +176,7 @@ class ReproduceConfig(StageParams):
     def with_seed(self, seed: int) -> ReproduceConfig:
         """This setting as the one-seed run of ``seed``; the ``extra_train`` presets (reference rows) are
         trained with the first seed only, the ``train`` preset with every seed."""
-        extra = self.extra_train if seed == self.seed else ()
-        return self.model_copy(update={"seed": seed, "seeds": 1, "extra_train": extra})
+        return self.model_copy(update={"seed": seed, "seeds": 1, "train_extra": seed == self.seed})
 
     def tracking_eval_params(self) -> TrackingEvalParams:
         """The tracking evaluation on the AP table's area and visibility rule."""
@@ -191,7 +193,7 @@ class ReproduceConfig(StageParams):
 
     def all_train_params(self) -> list[TrainParams]:
         """The main and the extra training presets (epochs and seed alike); all must share the window."""
-        presets = [self._spfnet(name) for name in (self.train, *self.extra_train)]
+        presets = [self._spfnet(name) for name in (self.train, *(self.extra_train if self.train_extra else ()))]
         if any(p.window != presets[0].window for p in presets):
             raise ValueError(f"training presets {[p.preset for p in presets]} must share one window (M, N)")
         return presets

@@ -199,7 +199,8 @@ def plan_real_shards(store: ArtifactStore, dataset_version: str, frames_per_shar
 
 def _collect(client: Client, task: Callable[[ScanShard], pa.Table], shards: list[ScanShard]) -> pa.Table:
     """Run `task` on every shard on Dask; all rows sorted by sequence, origin, step, frame."""
-    tables = [table for _, table in each_result(client, task, shards, "detect")]
+    by_position = dict(each_result(client, task, shards, "detect"))
+    tables = [by_position[i] for i in sorted(by_position)]  # shard order, not completion order: same bytes
     table = pa.concat_tables(tables) if tables else DETECTIONS_SCHEMA.empty_table()
     order = [("sequence", "ascending"), ("origin_frame", "ascending"), ("step", "ascending"), ("frame", "ascending"),
              ("score", "descending")]

@@ -118,8 +118,9 @@ def score_all(params: ScanEvalParams, inputs: list[ForecastInput]) -> pd.DataFra
                            params.emd_points, params.seed, params.origin_stride)
 
     with params.dask_client() as client:
-        for position, scores in each_result(client, score, tasks, "score scans"):
-            rows.extend({**r, "dataset": tasks[position][0].label} for r in score_dicts(scores))
+        by_position = dict(each_result(client, score, tasks, "score scans"))
+    for position in sorted(by_position):  # task order, not completion order: the same rows give the same bytes
+        rows.extend({**r, "dataset": tasks[position][0].label} for r in score_dicts(by_position[position]))
     if not rows:
         raise InputError("no forecast frame was scored (origin_stride may skip every window)")
     return pd.DataFrame(rows).astype({"cd": float, "cd_sum": float, "emd": float})
