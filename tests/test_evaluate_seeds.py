@@ -52,7 +52,8 @@ def evaluations(store: ArtifactStore, seed: int) -> dict[str, str]:
 
 def test_mean_std_and_the_two_standard_error_rule() -> None:
     assert mean_std(SPF2) == pytest.approx((0.30, 0.02))
-    assert cell(SPF2) == "0.300 ± 0.020" and cell([0.1, None]) == "-"
+    assert cell(SPF2) == "0.300 ± 0.020" and cell([None, None]) == "-"
+    assert cell([None, 0.1, None]) == "0.100 (seed 1 only)"  # a reference row trained with one seed
     # CV: difference -0.10, standard error sqrt((0.02^2 + 0.01^2) / 3) = 0.0129: a difference
     diff, significant = comparison(SPF2, CV)
     assert diff == pytest.approx(-0.10) and significant
