@@ -99,7 +99,8 @@ def test_a_cached_rerun_needs_no_prefect_and_no_dask(run, monkeypatch, tmp_path)
 
 def test_fresh_processes_give_the_same_bytes_and_seeds_a_spread(run, prefect_harness, tmp_path):
     """The same setting run again in a fresh process (two seeds there) publishes every artifact of the first
-    run with the same version and byte-identical files, and over both seeds a front page of mean ± std."""
+    run with the same version and byte-identical files (but the front page, titled by its folder), and over
+    both seeds a front page of mean ± std."""
     _, store_uri, _ = run
     other = tmp_path / "store"
     code = ("import sys; from flow_config import SMALL; from flows.reproduce import reproduce_or_reuse; "
@@ -110,7 +111,10 @@ def test_fresh_processes_give_the_same_bytes_and_seeds_a_spread(run, prefect_har
                           capture_output=True, text=True, timeout=1800, check=False)
     assert done.returncode == 0, done.stderr[-3000:]
     again = {(a.stage, a.version): a for a in ArtifactStore(str(other)).ls()}
+    # every artifact but the one-seed front page, whose title is its report folder's name (here "seed-0")
     for artifact in ArtifactStore(store_uri).ls():
+        if artifact.stage == "evaluate-summary":
+            continue
         twin = again.get((artifact.stage, artifact.version))
         assert twin is not None, f"{artifact.stage}/{artifact.version} not rebuilt with the same version"
         differ = sorted({f.name for f in twin.manifest.files} ^ {f.name for f in artifact.manifest.files}
