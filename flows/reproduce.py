@@ -229,11 +229,11 @@ KITTI_1S = ReproduceConfig(
 )
 PRESETS: dict[str, ReproduceConfig] = {
     # tiny: the demo that runs all of it, over 3 training seeds. SPFNet is the ego-compensated residual model
-    # (tiny-ego), chosen on validation drives (not the test drive): at the tiny budget it reached validation CD
-    # 0.601 against the Identity-residual model's 0.738 and Identity's 0.731 (8 tiny drives, 2 held out, seed 0,
-    # stages/spfnet/README.md); the residual model stays as a reference row (first seed only). The learned pillar
-    # detector (pretrained on the training drives, fine-tuned on SPFNet's forecasts of them) is the headline;
-    # the clustering detector's rows stay.
+    # (tiny-ego), the Identity-residual one a reference row (first seed only). This choice is NOT validated:
+    # the study behind it (stages/spfnet/README.md) held out drives 0001 and 0007, and 0001 is this split's test
+    # drive; on this split's own validation drive tiny-ego reached val CD 0.038 against the residual model's
+    # 0.024 and Identity's 0.022 (seed 0, 200 steps). The learned pillar detector (pretrained on the training
+    # drives, fine-tuned on SPFNet's forecasts of them) is the headline; the clustering detector's rows stay.
     "tiny": TINY,
     # tiny-clustering: the same scans, SPFNet and baselines with only the label-free clustering detector.
     "tiny-clustering": TINY_CLUSTERING,
