@@ -127,9 +127,19 @@ def main(
 ) -> None:
     """Log warnings (or everything with -v) to stderr; bad input is one line on stderr and exit code 2."""
     raise_on_sigterm()
+    _dask_log_level(verbose)
     logging.basicConfig(
         level=logging.INFO if verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s"
     )
+
+
+def _dask_log_level(verbose: bool) -> None:
+    """Let Dask log at the level this command logs at (its own default is INFO, ~40 lines a cluster).
+
+    Dask reads its logging config from the environment when it is first imported, which is after this
+    (stages import it lazily); worker processes inherit it. A level the user set is kept.
+    """
+    os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "info" if verbose else "warning")
 
 
 if __name__ == "__main__":

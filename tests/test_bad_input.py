@@ -170,8 +170,10 @@ def test_non_utf8_raw_drive_files_name_the_file(tmp_path: Path) -> None:
                "tracklets": drives["tracklets"] / "tracklet_labels.xml"}
     for path in corrupt.values():
         _corrupt(path, offset=60)
-    line = one_line_error(run_spf2("ingest", "--source", "kitti-raw", "--path", tmp_path / "raw",
-                                   "--preset", "tiny-32x512", "--store", tmp_path / "store"))
+    result = run_spf2("ingest", "--source", "kitti-raw", "--path", tmp_path / "raw",
+                      "--preset", "tiny-32x512", "--store", tmp_path / "store")
+    line = one_line_error(result)
+    assert "INFO distributed" not in result.stderr  # Dask's own INFO logs (and its shutdown tracebacks) need -v
     assert "every sequence is bad" in line
     assert f"{corrupt['oxts']}:1: not UTF-8 text (byte 0xe9 at offset 60)" in line
     assert f"{corrupt['timestamps']}:3: not UTF-8 text" in line  # 30 characters a line
