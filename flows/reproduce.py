@@ -40,6 +40,7 @@ from flows.tasks import (
     train_forecaster_task,
     train_task,
 )
+from schemas.meta import ModelMeta
 from stages.baselines.methods import LABELS, METHODS
 from stages.core.config import DEFAULT_STORE, StageParams, pick_preset
 from stages.core.store import ArtifactStore
@@ -91,8 +92,9 @@ class ReproduceConfig(StageParams):
     train: TrainPreset
     """SPFNet training preset (stages.spfnet.presets.PRESETS); it fixes M and N."""
     extra_train: tuple[TrainPreset, ...] = ()
-    """More SPFNet presets trained on the same data with the same window (e.g. another decoder); each gets
-    its own rows in Table 1, labelled with its preset."""
+    """More SPFNet candidates trained on the same data with the same window (e.g. another decoder); each gets
+    its own rows in Table 1, labelled with its preset. The candidate with the lowest validation CD (first seed)
+    leads: its forecasts feed SPF2 and the detector's fine-tuning, and later seeds train only it."""
     test_sequences: int
     """Drives held out for testing (the first ones by name, fixed as data grows)."""
     baselines: tuple[str, ...] = ("identity", "gt-ego", "align-icp", "est-ego", "sceneflow", "true-ego")
@@ -173,10 +175,13 @@ class ReproduceConfig(StageParams):
         params = TrainForecasterParams(past=past, future=future, stochastic=stochastic)
         return params.model_copy(update={"train": params.train.model_copy(update={"seed": params.train.seed + self.seed})})
 
-    def with_seed(self, seed: int) -> ReproduceConfig:
-        """This setting as the one-seed run of ``seed``; the ``extra_train`` presets (reference rows) are
-        trained with the first seed only, the ``train`` preset with every seed."""
-        return self.model_copy(update={"seed": seed, "seeds": 1, "train_extra": seed == self.seed})
+    def with_seed(self, seed: int, lead: str | None = None) -> ReproduceConfig:
+        """This setting as the one-seed run of ``seed``. The first seed trains every candidate (``train`` and
+        ``extra_train``); a later one only ``lead``, the candidate the first seed's validation CD chose."""
+        update: dict[str, Any] = {"seed": seed, "seeds": 1, "train_extra": seed == self.seed}
+        if lead is not None:
+            update["train"] = lead
+        return self.model_copy(update=update)
 
     def tracking_eval_params(self) -> TrackingEvalParams:
         """The tracking evaluation on the AP table's area and visibility rule."""
@@ -197,6 +202,25 @@ class ReproduceConfig(StageParams):
         if any(p.window != presets[0].window for p in presets):
             raise ValueError(f"training presets {[p.preset for p in presets]} must share one window (M, N)")
         return presets
+
+
+def rank_by_validation(store: str, models: list[str]) -> list[int]:
+    """Indices of the SPFNet ``models`` (versions) from the lowest validation CD to the highest; ties keep
+    the given order. Validation CD is measured by training on the held-out validation drives of the
+    training split (:class:`schemas.meta.ModelMeta`), never on the test drives."""
+    artifacts = ArtifactStore(store)
+    val_cd = [artifacts.get(version).read_meta(ModelMeta).val_cd for version in models]
+    return sorted(range(len(models)), key=lambda i: val_cd[i])
+
+
+def spfnet_choice(config: ReproduceConfig, lead: str) -> str | None:
+    """The front page's sentence on which SPFNet candidate leads (None with a single candidate)."""
+    if not config.extra_train:
+        return None
+    candidates = ", ".join(f"`{name}`" for name in (config.train, *config.extra_train))
+    return (f"SPFNet's headline rows and the forecasts that SPF2 detects on come from `{lead}`, the lowest "
+            f"validation CD of the candidates {candidates} (first seed, validation drives of the training split; "
+            "the test drives play no part in the choice); later seeds train only it.")
 
 
 def variant(base: ReproduceConfig, **changes: Any) -> ReproduceConfig:
@@ -228,21 +252,21 @@ KITTI_1S = ReproduceConfig(
     detector_preset="kitti",
 )
 PRESETS: dict[str, ReproduceConfig] = {
-    # tiny: the demo that runs all of it, over 3 training seeds. SPFNet is the ego-compensated residual model
-    # (tiny-ego), the Identity-residual one a reference row (first seed only). This choice is NOT validated:
-    # the study behind it (stages/spfnet/README.md) held out drives 0001 and 0007, and 0001 is this split's test
-    # drive; on this split's own validation drive tiny-ego reached val CD 0.038 against the residual model's
-    # 0.024 and Identity's 0.022 (seed 0, 200 steps). The learned pillar detector (pretrained on the training
-    # drives, fine-tuned on SPFNet's forecasts of them) is the headline; the clustering detector's rows stay.
+    # tiny: the demo that runs all of it, over 3 training seeds. Two SPFNet candidates, the ego-compensated
+    # residual model (tiny-ego) and the Identity-residual one (tiny); the one with the lower validation CD on
+    # this split's validation drive leads (rank_by_validation), the other is a reference row (first seed). The
+    # learned pillar detector (pretrained on the training drives, fine-tuned on the leading SPFNet's forecasts
+    # of them) is the headline; the clustering detector's rows stay.
     "tiny": TINY,
     # tiny-clustering: the same scans, SPFNet and baselines with only the label-free clustering detector.
     "tiny-clustering": TINY_CLUSTERING,
     # bench: the 1 s horizon (M = N = 10 at 10 Hz) on 24 drives of the `bench-world` simulate preset (the tiny
     # sensor in a world where ego motion matters: terrain, near structure, a moving ego; benchmarks/
     # motion_world.py), 4 test, 20 for training of which SPFNet holds 20% out for validation (16 training
-    # drives); three decoders at the same budget (stages.spfnet.presets.BENCH_OPTIM): the ego-compensated
-    # residual one first (it feeds SPF2's trajectory rows, 3 seeds), the Identity-residual and the paper's
-    # absolute decoder as reference rows (first seed); Table 1 against the five baselines and True-Ego (oracle).
+    # drives); three decoder candidates at the same budget (stages.spfnet.presets.BENCH_OPTIM): ego-compensated
+    # residual, Identity-residual and the paper's absolute decoder. The lowest validation CD leads (it feeds
+    # SPF2's trajectory rows, 3 seeds), the others are reference rows (first seed); Table 1 against the five
+    # baselines and True-Ego (oracle).
     "bench": variant(
         TINY_CLUSTERING, simulate="bench-world", range_map="tiny-32x512", drives=24, train="bench-ego-residual",
         extra_train=("bench-residual", "bench-absolute"), test_sequences=4, horizons=(1.0,),
@@ -295,7 +319,9 @@ def run_pipeline(
     train_set, test_set = call(split_task, store, dataset, config.test_sequences)
     all_params = config.all_train_params()
     torch_threads = config.threads.torch if config.threads else None
-    models = [call(train_task, store, params, train_set, nproc, torch_threads) for params in all_params]
+    trained = [call(train_task, store, params, train_set, nproc, torch_threads) for params in all_params]
+    ranked = rank_by_validation(store, trained)
+    models, all_params = [trained[i] for i in ranked], [all_params[i] for i in ranked]
     model, window = models[0], all_params[0].window
     labels = [f"SPFNet-RM ({p.preset})" if config.extra_train else None for p in all_params]
     forecasts = [call(forecast_task, store, m, test_set, address, label) for m, label in zip(models, labels, strict=True)]
@@ -339,7 +365,8 @@ def run_pipeline(
         evaluate_tracking_task, store, config.tracking_eval_params(), test_set, tracks
     )
     summary_params = SummaryParams(
-        title=os.path.basename(report_dir), methods=methods, detector=", ".join(d.label for d in detectors)
+        title=os.path.basename(report_dir), methods=methods, detector=", ".join(d.label for d in detectors),
+        spfnet_choice=spfnet_choice(config, all_params[0].preset),
     )
     front_page = call(
         summary_report_task, store, summary_params, scans, trajectories, tracking, detection_report, report_dir,
@@ -350,6 +377,7 @@ def run_pipeline(
         "train_dataset": train_set,
         "test_dataset": test_set,
         "model": model,
+        "lead_preset": all_params[0].preset,
         "models": models,
         "forecasts": forecasts,
         "scan_report": scans,
@@ -377,17 +405,18 @@ def run_seeded(
     if config.seeds == 1:
         return run_pipeline(run, nproc, address, call)
     seeds = tuple(range(config.seed, config.seed + config.seeds))
-    per_seed = {
-        seed: run_pipeline(
-            run._replace(config=config.with_seed(seed), report_dir=os.path.join(run.report_dir, f"seed-{seed}")),
-            nproc, address, call,
-        )
-        for seed in seeds
-    }
-    first = per_seed[seeds[0]]
+
+    def seed_run(seed: int, lead: str | None) -> dict[str, object]:
+        seeded = run._replace(config=config.with_seed(seed, lead), report_dir=os.path.join(run.report_dir, f"seed-{seed}"))
+        return run_pipeline(seeded, nproc, address, call)
+
+    first = seed_run(seeds[0], None)
+    lead = str(first["lead_preset"])
+    per_seed = {seeds[0]: first} | {seed: seed_run(seed, lead) for seed in seeds[1:]}
     params = SeedsReportParams(
         title=os.path.basename(run.report_dir), seeds=seeds,
         methods=ArtifactStore(run.store).get(str(first["front_page"])).params["methods"],
+        spfnet_choice=spfnet_choice(config, lead),
     )
     evaluations = [{"scans": s["scan_report"], "trajectories": s["trajectory_report"],
                     "detection": s["detection_report"], "tracking": s["tracking_report"]} for s in per_seed.values()]

@@ -6,7 +6,10 @@ import math
 
 import pytest
 
-from flows.reproduce import PRESETS, ReproduceConfig
+from flows.reproduce import PRESETS, ReproduceConfig, rank_by_validation, spfnet_choice
+from schemas.meta import ModelMeta
+from stages.core.store import ArtifactStore
+from stages.geometry.rangemap import get_preset as range_preset
 from stages.spfnet.presets import BENCH_OPTIM, get_preset
 
 
@@ -36,3 +39,24 @@ def test_extra_training_presets_must_share_the_window():
     with pytest.raises(ValueError, match="share one window"):
         mixed.all_train_params()
     assert get_preset("bench-residual").window == get_preset("bench-absolute").window
+
+
+def _model(store: ArtifactStore, preset: str, val_cd: float) -> str:
+    """A published SPFNet model artifact whose metadata says ``val_cd`` (no weights: only the meta is read)."""
+    meta = ModelMeta(preset=preset, kind="range", past=5, future=5, range_spec=range_preset("tiny-32x512"),
+                     val_cd=val_cd, identity_val_cd=0.022, val_cd_per_step=[val_cd] * 5,
+                     identity_val_cd_per_step=[0.022] * 5)
+    return store.run_stage("train", "1", get_preset(preset), [], lambda writer: writer.write_meta(meta)).version
+
+
+def test_the_candidate_with_the_lowest_validation_cd_leads_and_later_seeds_train_only_it(tmp_path):
+    store = ArtifactStore(str(tmp_path))
+    models = [_model(store, "tiny-ego", 0.038), _model(store, "tiny", 0.024), _model(store, "tiny-point", 0.024)]
+    assert rank_by_validation(str(tmp_path), models) == [1, 2, 0]  # lowest first, a tie keeps the given order
+    tiny = PRESETS["tiny"]
+    assert [p.preset for p in tiny.all_train_params()] == ["tiny-ego", "tiny"]  # the first seed trains both
+    assert [p.preset for p in tiny.with_seed(1, "tiny").all_train_params()] == ["tiny"]
+    assert tiny.with_seed(1, "tiny").train_params().optim.seed == get_preset("tiny").optim.seed + 1
+    sentence = spfnet_choice(tiny, "tiny")
+    assert sentence is not None and "come from `tiny`, the lowest validation CD of the candidates `tiny-ego`, `tiny`" in sentence
+    assert spfnet_choice(PRESETS["kitti-1s"], "kitti-1s") is None  # one candidate: nothing to choose

@@ -37,6 +37,8 @@ class SeedsReportParams(StageParams):
     title: str
     seeds: tuple[int, ...] = Field(min_length=2)
     methods: dict[str, TrajectoryMethod] = Field(default_factory=dict)
+    spfnet_choice: str | None = None
+    """How the leading SPFNet was chosen among several candidates, said under the heading."""
 
 
 def mean_std(values: Sequence[float | None]) -> tuple[float, float] | None:
@@ -196,6 +198,7 @@ def seeds_markdown(params: SeedsReportParams, runs: list[dict[str, Artifact]]) -
         "learned detector and its fine-tuning, the trajectory LSTMs, whose validation drives are drawn by the seed too); the test drives and the deterministic "
         f"baselines are the same in every seed (their spread is 0). One page per seed: {pages}."),
         "",
+        *([params.spfnet_choice, ""] if params.spfnet_choice else []),
         *table1_section(runs),
         *table3_section(runs, params.methods),
         *detection_section(runs),

@@ -37,6 +37,8 @@ class SummaryParams(StageParams):
     """What each evaluated trajectory method is (rows of the Table 3 analogue); empty: no such table."""
     detector: str | None = None
     """The 3D detector of the trajectory pipelines, named on the page."""
+    spfnet_choice: str | None = None
+    """How the leading SPFNet was chosen among several candidates, said above the training table."""
 
 
 def trajectory_table(report: dict) -> str:
@@ -98,12 +100,13 @@ def curve_file(model: Artifact) -> str:
     return f"curve-{model.version}.png"
 
 
-def _training_section(models: list[Artifact]) -> list[str]:
+def _training_section(models: list[Artifact], choice: str | None = None) -> list[str]:
     """Per SPFNet model: preset, budget (epochs, steps, learning rate per epoch from its curve), final
-    validation CD beside Identity's, and the learning curve (nothing without models)."""
+    validation CD beside Identity's, and the learning curve (nothing without models); ``choice`` says which
+    model leads and why."""
     if not models:
         return []
-    lines = ["## SPFNet training: budget and learning curves", "",
+    lines = ["## SPFNet training: budget and learning curves", "", *([choice, ""] if choice else []),
              "| model | preset | epochs | steps | lr first -> last epoch | val CD (m^2) | Identity val CD (m^2) |",
              "|---|---|---:|---:|---|---:|---:|"]
     for model in models:
@@ -142,7 +145,7 @@ def summary_markdown(
             "",
             *[f"![{name}](scans/{name})" for name in pictures],
             "",
-            *_training_section(models or []),
+            *_training_section(models or [], params.spfnet_choice),
             *_table3_section(params, report),
             *_detection_section(detection),
             *_tracking_section(tracking),
