@@ -35,17 +35,32 @@ class ThreadCounts(StageParams):
 def apply_threads(threads: ThreadCounts) -> None:
     """Set the counts in this process and in the environment its children inherit; also make torch use
     deterministic algorithms where it has them (warning, not failing, where it has none)."""
-    import numba
+    for name in ENV_VARIABLES:
+        os.environ[name] = str(threads.blas)
+    _numba_threads(threads.numba)
     import torch
     from threadpoolctl import threadpool_limits
 
-    for name in ENV_VARIABLES:
-        os.environ[name] = str(threads.blas)
-    os.environ["NUMBA_NUM_THREADS"] = str(threads.numba)
     threadpool_limits(threads.blas)
     torch.set_num_threads(threads.torch)
-    numba.set_num_threads(min(threads.numba, numba.config.NUMBA_NUM_THREADS))
     torch.use_deterministic_algorithms(True, warn_only=True)
+
+
+def _numba_threads(count: int) -> None:
+    """Use ``count`` numba threads here and in the children (``NUMBA_NUM_THREADS``).
+
+    numba re-reads its environment before every compilation and refuses a ``NUMBA_NUM_THREADS`` that differs
+    from the size of a thread pool it has launched, so the variable must agree with numba's own config: it is
+    reloaded while no pool runs; once one runs, the variable keeps the pool's size and only the active count
+    (at most the pool's) changes.
+    """
+    import numba
+    from numba.np.ufunc import parallel
+
+    if not parallel._is_initialized:
+        os.environ["NUMBA_NUM_THREADS"] = str(count)
+        numba.config.reload_config()
+    numba.set_num_threads(min(count, numba.config.NUMBA_NUM_THREADS))
 
 
 def threads_key(torch_threads: int | None) -> str | None:
