@@ -27,16 +27,20 @@ from flows.commands import (
     artifacts,
     baseline,
     detect,
+    evaluate_detections,
     evaluate_scans,
     evaluate_tracking,
     evaluate_trajectories,
+    exchange,
     forecast,
     ingest,
+    presets,
     reproduce,
     simulate,
     track,
     train,
 )
+from flows.version import version_line
 from stages.core.errors import ArtifactError, InputError
 from stages.core.processes import EXIT_TERMINATED, Terminated, raise_on_sigterm
 
@@ -113,17 +117,26 @@ app = typer.Typer(
 )
 evaluate_app = typer.Typer(help="Score forecasts: scans (CD, EMD), trajectories (AADE, AFDE) and tracks (MOTA, sAMOTA).", no_args_is_help=True)
 
-for module in (artifacts, simulate, ingest, train, forecast, baseline, detect, track, reproduce):
+for module in (artifacts, simulate, ingest, train, forecast, baseline, detect, track, exchange, reproduce, presets):
     module.register(app)
-for module in (evaluate_scans, evaluate_trajectories, evaluate_tracking):
+for module in (evaluate_scans, evaluate_trajectories, evaluate_tracking, evaluate_detections):
     module.register(evaluate_app)
 app.add_typer(evaluate_app, name="evaluate")
+
+
+def _print_version(value: bool) -> None:
+    """``--version``: print the installed package's version (and the git commit of a checkout), then exit."""
+    if value:
+        typer.echo(version_line())
+        raise typer.Exit()
 
 
 @app.callback()
 def main(
     verbose: bool = typer.Option(False, "--verbose", "-v", help="Log at INFO level."),
     debug: bool = typer.Option(False, "--debug", help=f"Show the traceback of an error (also {DEBUG_ENV}=1)."),
+    version: bool = typer.Option(False, "--version", is_eager=True, callback=_print_version,
+                                 help="Print the version (and git commit) and exit."),
 ) -> None:
     """Log warnings (or everything with -v) to stderr; bad input is one line on stderr and exit code 2."""
     raise_on_sigterm()

@@ -43,6 +43,7 @@ from flows.tasks import (
 from schemas.meta import ModelMeta
 from stages.baselines.methods import LABELS, METHODS
 from stages.core.config import DEFAULT_STORE, StageParams, pick_preset
+from stages.core.config_files import config_yaml
 from stages.core.store import ArtifactStore
 from stages.core.threads import ThreadCounts, apply_threads
 from stages.detect.config import FinetuneParams, TrainDetectorParams
@@ -464,11 +465,16 @@ def reproduce_or_reuse(
 
 
 def publish_summary(run: RunSetting, summary: dict[str, object]) -> dict[str, object]:
-    """The run's summary (its preset first), also written to ``summary.json`` in the report folder."""
+    """The run's summary (its preset first), also written to ``summary.json`` in the report folder, beside
+    ``config.yaml``: the run's resolved config, which ``spf2 reproduce --config`` reads back."""
     summary = {"preset": run.preset, **summary}
     os.makedirs(run.report_dir, exist_ok=True)
     tmp = os.path.join(run.report_dir, ".summary.json.tmp")
     with open(tmp, "w") as f:
         json.dump(summary, f, indent=2)
     os.replace(tmp, os.path.join(run.report_dir, "summary.json"))
+    tmp = os.path.join(run.report_dir, ".config.yaml.tmp")
+    with open(tmp, "w") as f:
+        f.write(config_yaml(run.config, run.preset))
+    os.replace(tmp, os.path.join(run.report_dir, "config.yaml"))
     return summary

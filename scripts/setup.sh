@@ -10,5 +10,6 @@ fi
 [ -x .venv/bin/python ] || python3 -m venv .venv
 .venv/bin/pip install -q torch==2.13.0
 .venv/bin/pip install -q -e '.[test,nuscenes]'
-# the nuScenes reader's devkit: --no-deps because it pins numpy<2 (see pyproject.toml)
-.venv/bin/pip install -q --no-deps nuscenes-devkit==1.2.0
+# the nuScenes reader's devkit (it pins numpy<2) and TrackEval (it asks for a second OpenCV): --no-deps,
+# their dependencies are in pyproject.toml
+.venv/bin/pip install -q --no-deps nuscenes-devkit==1.2.0 trackeval==1.3.0

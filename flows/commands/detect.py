@@ -9,6 +9,7 @@ from typing import Annotated
 import typer
 
 from flows.commands import given, stage_option
+from flows.config_options import ConfigFile, Overrides, TrainingSeed, resolve
 from schemas.meta import DetectorModelMeta
 from stages.core.config import DEFAULT_MAX_RANGE_M, DEFAULT_STORE
 from stages.core.errors import InputError
@@ -36,6 +37,8 @@ def register(app: typer.Typer) -> None:
         plot: Annotated[bool, typer.Option(help="With --scans: also a bird's-eye-view PNG per scan.")] = False,
         max_range: Annotated[float | None, typer.Option(
             help=f"With --scans: refuse a scan with a point farther than this (m; default {DEFAULT_MAX_RANGE_M:g}).")] = None,
+        dask_address: Annotated[str | None, typer.Option(
+            help="With --artifact: Dask scheduler address; default a LocalCluster.")] = None,
         store: Store = DEFAULT_STORE,
     ) -> None:
         """Detect objects. With --scans: one KITTI label file per scan (camera frame) or detections.parquet
@@ -44,9 +47,11 @@ def register(app: typer.Typer) -> None:
         from stages.core.store import ArtifactStore
         from stages.detect.stage import DetectParams
 
-        params = DetectParams(batch_size=batch_size)
+        params = DetectParams(batch_size=batch_size, **given(dask_address=dask_address))
         if (scans is None) == (artifact is None):
             raise InputError("give exactly one of --scans DIR (with --out) or --artifact VERSION")
+        if scans is not None and dask_address is not None:
+            raise InputError("--dask-address: only used with --artifact (--scans runs in this process)")
         if artifact is not None:
             from stages.detect.stage import run_detect
 
@@ -82,7 +87,7 @@ def register(app: typer.Typer) -> None:
     @app.command("train-detector")
     def train_detector(
         dataset: Annotated[str, typer.Option(help="Dataset artifact version (or alias) with boxes.")],
-        preset: Annotated[str, typer.Option(help="tiny or kitti.")],
+        preset: Annotated[str | None, typer.Option(help="tiny or kitti (or a --config naming one).")] = None,
         nproc: Annotated[int, typer.Option(help="Training processes on this node (one per GPU).")] = 1,
         epochs: Annotated[int | None, typer.Option(help="Override the preset's epochs.")] = None,
         batch_size: Annotated[int | None, typer.Option(help="Override the preset's global batch size.")] = None,
@@ -92,15 +97,19 @@ def register(app: typer.Typer) -> None:
         node_rank: Annotated[int | None, stage_option("This node's rank; node 0 publishes.")] = None,
         master_addr: Annotated[str | None, stage_option("Address of node 0.")] = None,
         master_port: Annotated[int | None, stage_option("Rendezvous port on node 0.")] = None,
+        seed: TrainingSeed = None,
+        config: ConfigFile = None,
+        overrides: Overrides = None,
         store: Store = DEFAULT_STORE,
     ) -> None:
         """Train the pillar detector; resumes after a crash. Last line: the detector artifact version."""
         from stages.core.store import ArtifactStore
         from stages.core.training.launch import NodeLaunch
-        from stages.detect.presets import get_preset
         from stages.detect.train import run_train_detector
 
-        params = get_preset(preset, **given(epochs=epochs, batch_size=batch_size, lr=lr))
+        flags = {"--epochs": ("optim.epochs", epochs), "--batch-size": ("optim.batch_size", batch_size),
+                 "--lr": ("optim.lr", lr), "--seed": ("optim.seed", seed)}
+        _, params = resolve("detector", preset, config, overrides, flags)
         node = NodeLaunch(**given(nnodes=nnodes, node_rank=node_rank, master_addr=master_addr, master_port=master_port))
         model = run_train_detector(ArtifactStore(store), params, dataset, nproc=nproc, node=node, threads=threads)
         metrics = model.read_meta(DetectorModelMeta).metrics
@@ -116,6 +125,7 @@ def register(app: typer.Typer) -> None:
         batch_size: Annotated[int, typer.Option(help="Global batch size.")] = FinetuneParams().batch_size,
         step: Annotated[list[int] | None, typer.Option(help="Forecast steps k to use (repeat; default all).")] = None,
         origin_stride: Annotated[int, typer.Option(help="Use every n-th forecast origin.")] = FinetuneParams().origin_stride,
+        seed: Annotated[int | None, stage_option("Seed of the validation split, shuffling and augmentations.")] = None,
         nproc: Annotated[int, typer.Option(help="Training processes on this node.")] = 1,
         threads: Annotated[int | None, typer.Option(help="Torch threads per process.")] = None,
         store: Store = DEFAULT_STORE,
@@ -126,7 +136,7 @@ def register(app: typer.Typer) -> None:
         from stages.detect.train import run_finetune_detector
 
         params = FinetuneParams(epochs=epochs, lr=lr, batch_size=batch_size,
-                                steps=tuple(step) if step else None, origin_stride=origin_stride)
+                                steps=tuple(step) if step else None, origin_stride=origin_stride, **given(seed=seed))
         tuned = run_finetune_detector(ArtifactStore(store), params, model, forecasts, nproc=nproc, threads=threads)
         metrics = tuned.read_meta(DetectorModelMeta).metrics
         typer.echo(f"validation loss {metrics['val_loss']:.4f} ({metrics['val_scans']:.0f} forecast scans)")

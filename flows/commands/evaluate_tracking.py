@@ -1,8 +1,10 @@
-"""`spf2 evaluate tracking`: CLEAR-MOT and sAMOTA / AMOTA / AMOTP of KITTI tracking result files."""
+"""`spf2 evaluate tracking`: CLEAR-MOT and sAMOTA / AMOTA / AMOTP of KITTI tracking result files, and with
+``--protocol kitti`` the KITTI benchmark's HOTA / DetA / AssA and CLEAR-MOT (TrackEval, 2D, ignore rules)."""
 
 from __future__ import annotations
 
 import json
+from enum import Enum
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
@@ -67,6 +69,25 @@ def evaluate_kitti_folders(gt_dir: Path, results_dir: Path, params: TrackingEval
             "methods": {"results": methods}}
 
 
+class Protocol(str, Enum):
+    """What `spf2 evaluate tracking` scores: the project's 3D rows only, or the KITTI benchmark's rows too."""
+
+    default = "default"
+    kitti = "kitti"
+
+
+def kitti_protocol_rows(gt_dir: Path, results_dir: Path, report: dict, categories: tuple[str, ...]) -> dict:
+    """The KITTI benchmark rows (stages.evaluate.kitti_tracking) of the sequences of `report`."""
+    from stages.evaluate.kitti_tracking import kitti_tracking_metrics  # imports TrackEval: not at start-up
+
+    names = report["sequences"]
+    rows = kitti_tracking_metrics({Path(n).stem: gt_dir / n for n in names},
+                                  {Path(n).stem: results_dir / n for n in names}, categories)
+    return {"protocol": "KITTI tracking (TrackEval Kitti2DBox): 2D IoU 0.5, HOTA over IoU 0.05..0.95, "
+                        "DontCare, Van / Person, occluded, truncated and low boxes ignored",
+            "methods": {"results": rows}}
+
+
 def check_report_path(out: Path) -> None:
     """InputError naming `out` when the report cannot be written there (checked before any scoring)."""
     if out.is_dir():
@@ -87,13 +108,22 @@ def register(app: typer.Typer) -> None:
         category: Annotated[list[str] | None, typer.Option(help="classes to score (default Car)")] = None,
         min_iou: Annotated[float, typer.Option(help="smallest 3D IoU of a match, in (0, 1]")] = MIN_IOU,
         num_recalls: Annotated[int, typer.Option(help="recall levels of sAMOTA/AMOTA/AMOTP (>= 1)")] = NUM_RECALLS,
+        protocol: Annotated[Protocol, typer.Option(help="kitti: also the KITTI benchmark's HOTA / CLEAR rows")] = (
+            Protocol.default),
     ) -> None:
-        """CLEAR-MOT (MOTA, MOTP, IDSW, FP, FN) and AB3DMOT's sAMOTA / AMOTA / AMOTP at 3D IoU >= min_iou."""
+        """CLEAR-MOT (MOTA, MOTP, IDSW, FP, FN) and AB3DMOT's sAMOTA / AMOTA / AMOTP at 3D IoU >= min_iou; with
+        --protocol kitti also HOTA, DetA, AssA, LocA, MOTA, MOTP, IDSW, IDF1 by the KITTI benchmark's rules."""
         from stages.evaluate.tracking_report import TrackingEvalParams  # imports Dask: not at start-up
 
         params = TrackingEvalParams(categories=tuple(category or ["Car"]), min_iou=min_iou, num_recalls=num_recalls)
         check_report_path(out)
+        if protocol is Protocol.kitti:
+            from stages.evaluate.kitti_tracking import check_classes
+
+            check_classes(params.categories)
         report = evaluate_kitti_folders(gt, results, params)
+        if protocol is Protocol.kitti:
+            report["kitti"] = kitti_protocol_rows(gt, results, report, params.categories)
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(report, indent=2) + "\n")
         for cat, r in report["methods"]["results"].items():
@@ -101,5 +131,11 @@ def register(app: typer.Typer) -> None:
             typer.echo(
                 f"{cat}: sAMOTA {r['samota']:.4f} AMOTA {r['amota']:.4f} AMOTP {r['amotp']:.4f} "
                 f"MOTA {m['mota']:.4f} MOTP {m['motp']:.4f} IDSW {m['idsw']} FP {m['fp']} FN {m['fn']}"
+            )
+        for cat, k in report.get("kitti", {}).get("methods", {}).get("results", {}).items():
+            typer.echo(
+                f"{cat} (KITTI, 2D): HOTA {k['hota']:.4f} DetA {k['deta']:.4f} AssA {k['assa']:.4f} "
+                f"LocA {k['loca']:.4f} MOTA {k['mota']:.4f} MOTP {k['motp']:.4f} IDSW {k['idsw']} FP {k['fp']} "
+                f"FN {k['fn']} IDF1 {k['idf1']:.4f} MT {k['mt']} ML {k['ml']}"
             )
         typer.echo(str(out))

@@ -6,7 +6,8 @@ from typing import Annotated
 
 import typer
 
-from flows.commands import given, stage_option
+from flows.commands import stage_option
+from flows.config_options import ConfigFile, Overrides, user_layers
 from stages.core.config import DEFAULT_STORE
 
 SOURCES = ("kitti-raw", "kitti-odometry", "nuscenes", "folder")
@@ -25,6 +26,8 @@ def register(app: typer.Typer) -> None:
         max_range: Annotated[
             float | None, stage_option("Refuse scans with a point farther than this (metres).")
         ] = None,
+        config: ConfigFile = None,
+        overrides: Overrides = None,
     ) -> None:
         """Ingest every sequence under PATH; the last line printed is the dataset artifact version."""
         from stages.core.errors import InputError
@@ -32,12 +35,14 @@ def register(app: typer.Typer) -> None:
         if source not in SOURCES:
             raise InputError(f"--source: unknown source {source!r}; known sources: {', '.join(SOURCES)}")
         from schemas.meta import DatasetMeta
+        from stages.core.config_files import layered
         from stages.core.store import ArtifactStore
         from stages.ingest.stage import IngestParams, run_ingest
 
-        params = IngestParams(source=source, path=path, **given(
-            preset=preset, strict=strict, max_range_m=max_range, dask_address=dask_address
-        ))
+        flags = {"--source": ("source", source), "--path": ("path", path), "--preset": ("preset", preset),
+                 "--strict": ("strict", strict), "--max-range": ("max_range_m", max_range),
+                 "--dask-address": ("dask_address", dask_address)}
+        params = layered(IngestParams, {}, user_layers(config, overrides, flags))
         dataset = run_ingest(ArtifactStore(store), params)
         meta = dataset.read_meta(DatasetMeta)
         for record in meta.quarantined:

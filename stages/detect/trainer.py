@@ -27,6 +27,7 @@ from stages.core.training.distributed import ProcessContext, all_reduce_sum, ini
 from stages.core.training.run import ResumableRun, amp_dtype, autocast, lr_factor, wrap_for_processes
 from stages.core.training.sampler import EpochSampler
 from stages.core.training.split import split_by_sequence
+from stages.core.training.tensorboard import ScalarLog, tensorboard_dir
 from stages.detect.config import TrainingJob
 from stages.detect.data import (
     LabelledScan,
@@ -86,9 +87,14 @@ def split_frames(scans: list[LabelledScan], every: int) -> tuple[list[LabelledSc
 
 
 class DetectorRun(ResumableRun):
-    """State and steps of one (possibly distributed) detector training run; every process builds one."""
+    """State and steps of one (possibly distributed) detector training run; every process builds one.
 
-    def __init__(self, store: ArtifactStore, job: TrainingJob, workdir: str, ctx: ProcessContext) -> None:
+    log_dir: where rank 0 writes TensorBoard events (per step the loss, its heatmap and regression terms
+    and the learning rate; per epoch the validation terms); None writes none.
+    """
+
+    def __init__(self, store: ArtifactStore, job: TrainingJob, workdir: str, ctx: ProcessContext,
+                 log_dir: str | None = None) -> None:
         self.job, self.params, self.workdir, self.ctx = job, job.params, workdir, ctx
         optim = self.params.optim
         torch.manual_seed(optim.seed)
@@ -108,6 +114,7 @@ class DetectorRun(ResumableRun):
         self.epochs, self.checkpoint_every = optim.epochs, optim.checkpoint_every_steps
         self.init_position(3)  # loss, heatmap, regression (+ step count)
         self.started = time.monotonic()
+        self.board = ScalarLog(log_dir if ctx.is_main else None)
 
     def load_batch(self, indices: list[int]) -> TensorBatch:
         """The augmented training scans `indices` of the current epoch, with their targets."""
@@ -124,6 +131,7 @@ class DetectorRun(ResumableRun):
             maps = self.model(tb.points)
         counts = all_reduce_sum(target_counts(tb.heatmap, tb.mask)) / self.ctx.world  # mean over processes
         loss = detection_loss(maps, tb.heatmap, tb.index, tb.regression, tb.mask, self.params.model.target, counts)
+        lr = self.optimizer.param_groups[0]["lr"]
         self.optimizer.zero_grad(set_to_none=True)
         self.scaler.scale(loss.total).backward()
         if optim.grad_clip is not None:
@@ -133,11 +141,17 @@ class DetectorRun(ResumableRun):
         self.scaler.update()
         self.scheduler.step()
         logged = torch.stack([loss.total.detach(), loss.heatmap.detach(), loss.regression.detach()]).float()
-        return (all_reduce_sum(logged) / self.ctx.world).cpu().numpy()
+        means = (all_reduce_sum(logged) / self.ctx.world).cpu().numpy()
+        self.board.add({"train/loss": means[0], "train/heatmap": means[1], "train/regression": means[2],
+                        "train/lr": lr}, self.global_step + 1)
+        return means
 
     def end_epoch(self) -> None:
-        """Validate, append the curve row, move to the next epoch and checkpoint."""
+        """Validate, append the curve row, log the validation terms, move to the next epoch and checkpoint."""
         val = self.evaluate()
+        self.board.add({"val/loss": val["val_loss"], "val/heatmap": val["val_heatmap"],
+                        "val/regression": val["val_regression"]}, self.global_step)
+        self.board.flush()
         means = self.epoch_means()
         self.curve.append({
             "epoch": self.epoch + 1, "global_step": self.global_step, "lr": self.scheduler.get_last_lr()[0],
@@ -204,9 +218,10 @@ def train_worker(
     torch.set_num_threads(threads or previous_threads)
     ctx = init_process(prefer_cuda)
     try:
-        run = DetectorRun(store, job, workdir, ctx)
-        run.train()
-        run.write_result(os.path.join(workdir, RESULT_DIR))
+        run = DetectorRun(store, job, workdir, ctx, log_dir=tensorboard_dir(store, workdir))
+        with run.board:
+            run.train()
+            run.write_result(os.path.join(workdir, RESULT_DIR))
     finally:
         torch.set_num_threads(previous_threads)
         if ctx.world > 1:

@@ -42,7 +42,9 @@ def ap_markdown(rows: list[dict], params: DetectionEvalParams) -> str:
     lines = [
         (
             f"AP|R40 in percent; area x {params.x_range}, y {params.y_range} m; true boxes with fewer than "
-            f"{params.min_points} scan points are ignored."
+            f"{params.min_points} scan points are ignored. Precision is taken per group of equal scores and "
+            "there are no difficulty levels: this is not the KITTI benchmark protocol "
+            "(`spf2 evaluate detections` runs that one on KITTI label files)."
         ),
         "",
         "| detections | detector | scans | step | class | IoU | AP BEV | AP 3D | true boxes | detections |",

@@ -30,6 +30,7 @@ from stages.core.training.prefetch import prefetched
 from stages.core.training.run import ResumableRun, amp_dtype, autocast, lr_factor, wrap_for_processes
 from stages.core.training.sampler import EpochSampler
 from stages.core.training.split import split_by_sequence
+from stages.core.training.tensorboard import ScalarLog, tensorboard_dir
 from stages.geometry.distances import chamfer_batch
 from stages.geometry.rangemap import unproject_torch
 from stages.spfnet.checkpoint import MODEL_FILE, model_payload
@@ -79,7 +80,9 @@ class TrainingRun(ResumableRun):
 
     open_sequences: how the dataset's sequences are read; the default streams them from Parquet
     (memory flat in dataset size); `stages.spfnet.data.read_sequence_arrays` loads them whole (the
-    in-memory baseline of benchmarks/memory.py).
+    in-memory baseline of benchmarks/memory.py). log_dir: where rank 0 writes TensorBoard events (per step
+    the objective, its terms and the learning rate; per epoch the validation CD of SPFNet and Identity's,
+    and the ego-residual model's base); None writes none.
     """
 
     def __init__(
@@ -90,8 +93,12 @@ class TrainingRun(ResumableRun):
         workdir: str,
         ctx: ProcessContext,
         open_sequences: Callable[[DatasetView], Sequence[FrameSource]] = stream_sequences,
+        log_dir: str | None = None,
     ) -> None:
         self.params, self.workdir, self.ctx = params, workdir, ctx
+        self.log_dir = log_dir
+        self.references: dict[str, float] | None = None
+        """Validation CD of Identity (and of the ego-residual base), scored once by a logging run."""
         self.future = params.window.future
         self.workers = search_threads()
         torch.manual_seed(params.optim.seed)
@@ -124,6 +131,7 @@ class TrainingRun(ResumableRun):
         self.epochs, self.checkpoint_every = params.optim.epochs, params.optim.checkpoint_every_steps
         self.init_position(4)  # objective, chamfer, l1, bce (+ step count)
         self.started = time.monotonic()
+        self.board = ScalarLog(log_dir if ctx.is_main else None)
 
     def _autocast(self) -> contextlib.AbstractContextManager:
         return autocast(self.amp_dtype)
@@ -156,6 +164,7 @@ class TrainingRun(ResumableRun):
         batch = self.train_set.batch(indices, self.params.model) if batch is None else batch
         tb = _tensor_batch(batch, self.ctx.device)
         terms = self.losses(tb)
+        lr = self.optimizer.param_groups[0]["lr"]
         self.optimizer.zero_grad(set_to_none=True)
         self.scaler.scale(terms.total).backward()
         if self.params.optim.grad_clip is not None:
@@ -165,7 +174,10 @@ class TrainingRun(ResumableRun):
         self.scaler.update()
         self.scheduler.step()
         logged = torch.stack([terms.total.detach(), terms.chamfer, terms.l1, terms.bce]).float()
-        return (all_reduce_sum(logged) / self.ctx.world).cpu().numpy()
+        means = (all_reduce_sum(logged) / self.ctx.world).cpu().numpy()
+        self.board.add({"train/loss": means[0], "train/chamfer": means[1], "train/l1": means[2],
+                        "train/bce": means[3], "train/lr": lr}, self.global_step + 1)
+        return means
 
     def load_batch(self, indices: list[int]) -> Batch:
         return self.train_set.batch(indices, self.params.model)
@@ -174,8 +186,17 @@ class TrainingRun(ResumableRun):
         return {"loss": f"{logged[0]:.3f}", "cd": f"{logged[1]:.3f}"}
 
     def end_epoch(self) -> None:
-        """Validate, append the curve row, move to the next epoch and checkpoint."""
-        val = self.evaluate(identity=False)
+        """Validate, append the curve row, log the validation CDs, move to the next epoch and checkpoint.
+
+        With a log_dir the first validation of this process also scores Identity (and the ego-residual
+        base), which do not change as the model trains: their CD is logged beside SPFNet's every epoch."""
+        val = self.evaluate(identity=self.log_dir is not None and self.references is None)
+        if self.references is None and "identity_val_cd" in val:
+            self.references = {tag: val[key] for tag, key in
+                               (("val/identity_cd", "identity_val_cd"), ("val/ego_base_cd", "ego_base_val_cd"))
+                               if key in val}
+        self.board.add({"val/cd": val["val_cd"], **(self.references or {})}, self.global_step)
+        self.board.flush()
         means = self.epoch_means()
         self.curve.append({
             "epoch": self.epoch + 1, "global_step": self.global_step, "lr": self.scheduler.get_last_lr()[0],
@@ -286,9 +307,10 @@ def train_worker(
     torch.set_num_threads(threads or previous_threads)
     ctx = init_process(prefer_cuda)
     try:
-        run = TrainingRun(store, dataset_version, params, workdir, ctx)
-        run.train()
-        run.write_result(os.path.join(workdir, RESULT_DIR))
+        run = TrainingRun(store, dataset_version, params, workdir, ctx, log_dir=tensorboard_dir(store, workdir))
+        with run.board:
+            run.train()
+            run.write_result(os.path.join(workdir, RESULT_DIR))
     finally:
         torch.set_num_threads(previous_threads)
         if ctx.world > 1:
