@@ -14,4 +14,9 @@ PRESET_NAMES = ("tiny", "tiny-clustering", "bench", "kitti-1s", "kitti-3s")
 DEFAULT_REPORTS = "reports"
 """The folder the flows copy their human-readable reports into (one sub-folder per run)."""
 PRODUCTION_ALIAS = "production"
-"""The alias retraining moves to a better model (the model other runs use)."""
+"""The first part of the alias retraining moves to a better model (the model other runs use), one per preset."""
+
+
+def production_alias(preset: str) -> str:
+    """The alias that retraining of ``preset`` moves by default: ``production-<preset>``."""
+    return f"{PRODUCTION_ALIAS}-{preset}"

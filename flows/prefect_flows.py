@@ -3,26 +3,106 @@ retraining (flows.retrain), each its pipeline run as Prefect task runs on a Dask
 
 The only module of the flows that imports Prefect when it is imported: the commands first try the
 cached rerun of a flow (``*_or_reuse``, no Prefect and no Dask) and import this module only when
-something has to be built. ``retrain`` is also what ``spf2 retrain --cron`` serves.
+something has to be built. ``retrain`` is also what ``spf2 retrain --cron`` serves
+(:func:`serve_retrain`) and what ``prefect.yaml`` deploys to a process work pool.
+
+What a run shows in Prefect: its name (``retrain-<preset>``; each task run ``<stage>[what it works
+on]``, :func:`flows.tasks.runs_as`), its front page as a markdown artifact with the stable key
+``spf2-<flow>-<preset>`` (retraining: its decision, and the compared models as the table artifact
+``spf2-retrain-<preset>-decision``), and the records of the project's loggers ``stages`` and
+``flows`` in its logs (:func:`forward_project_logs`).
+
+No ``from __future__ import annotations`` here: Prefect validates a flow's parameters against its
+annotations, also in the subprocess of a served run, where a string annotation (``ReproduceConfig``)
+could not be resolved.
 """
 
-from __future__ import annotations
-
+import logging
+import re
 from collections.abc import Callable
 from typing import TypeVar
 
 from prefect import flow
+from prefect.artifacts import create_markdown_artifact, create_table_artifact
 
-from flows import DEFAULT_PRESET, DEFAULT_REPORTS, PRODUCTION_ALIAS
-from flows.reproduce import ReproduceConfig, publish_summary, resolve_setting, run_seeded
+from flows import DEFAULT_PRESET, DEFAULT_REPORTS
+from flows.reproduce import ReproduceConfig, RunSetting, publish_summary, resolve_setting, run_seeded
 from flows.retrain import SUFFIX as RETRAIN_SUFFIX
 from flows.retrain import publish_decision, retrain_pipeline
 from flows.scaling import SUFFIX as SCALING_SUFFIX
 from flows.scaling import scaling_pipeline
 from stages.core.compute import dask_client
 from stages.core.config import DEFAULT_STORE
+from stages.core.errors import InputError
+from stages.core.store import ArtifactStore
 
 T = TypeVar("T")
+
+PROJECT_LOGGERS = ("stages", "flows")
+SERVER_HINT = "start one with `prefect server start` and `export PREFECT_API_URL=http://127.0.0.1:4200/api`"
+
+
+def forward_project_logs() -> None:
+    """Send the records of the loggers ``stages`` and ``flows`` to the logs of the Prefect run they happen in.
+
+    What Prefect does for the loggers named in ``PREFECT_LOGGING_EXTRA_LOGGERS`` when it is imported (the
+    handlers of its ``prefect.extra`` logger are added to them), done here so that it also holds when Prefect
+    was imported first (a worker's flow run); each handler is added once. The loggers keep the process's
+    level: warnings, INFO too with ``spf2 -v`` or ``PREFECT_LOGGING_ROOT_LEVEL=INFO``.
+    """
+    handlers = logging.getLogger("prefect.extra").handlers
+    for name in PROJECT_LOGGERS:
+        logger = logging.getLogger(name)
+        for handler in handlers:
+            if handler not in logger.handlers:
+                logger.addHandler(handler)
+
+
+forward_project_logs()
+
+
+def artifact_key(flow_name: str, preset: str) -> str:
+    """The stable key of a flow's Prefect artifacts, ``spf2-<flow>-<preset>`` (lowercase letters, digits, dashes)."""
+    return re.sub(r"[^a-z0-9-]+", "-", f"spf2-{flow_name}-{preset}".lower()).strip("-")
+
+
+def publish_front_page(flow_name: str, run: RunSetting, report: str) -> None:
+    """The markdown page of the report artifact ``report`` (``README.md``, else its one ``.md`` file) as the
+    run's markdown artifact."""
+    artifact = ArtifactStore(run.store).get(report)
+    pages = [name for name in artifact.files if name.endswith(".md")]
+    page = "README.md" if "README.md" in pages else pages[0]
+    create_markdown_artifact(artifact.read_bytes(page).decode(), key=artifact_key(flow_name, run.preset),
+                             description=f"{run.report_dir}/{page} ({artifact.stage}/{artifact.version})")
+
+
+def decision_rows(decision: dict[str, object]) -> list[dict[str, object]]:
+    """The models a retraining compared: the candidate, and the current model when there was one."""
+    rows = [{"model": "candidate", "version": decision["candidate"], "held-out CD (m^2)": decision["candidate_cd"]}]
+    if decision["current"] is not None:
+        rows.append({"model": "current", "version": decision["current"], "held-out CD (m^2)": decision["current_cd"]})
+    return rows
+
+
+def decision_markdown(run: RunSetting, decision: dict[str, object]) -> str:
+    """The front page of a retraining: what it decided, why, and the models it compared."""
+    verdict = "promoted the candidate" if decision["promoted"] else "kept the current model"
+    alias = decision["alias"]
+    outcome = f"`{alias}` -> `{decision['production']}`: {decision['reason']}."
+    lines = [f"# Retraining `{run.preset}`: {verdict}", "", outcome, "", "| model | version | held-out CD (m^2) |",
+             "|---|---|---:|"]
+    lines += [f"| {r['model']} | `{r['version']}` | {r['held-out CD (m^2)']:.4f} |" for r in decision_rows(decision)]
+    lines += ["", f"Every decision: `spf2 artifacts alias {alias} --history --store {run.store}`."]
+    return "\n".join(lines) + "\n"
+
+
+def publish_decision_artifacts(run: RunSetting, decision: dict[str, object]) -> None:
+    """A retraining's decision as the run's markdown artifact, and the compared models as its table artifact."""
+    key = artifact_key("retrain", run.preset)
+    create_markdown_artifact(decision_markdown(run, decision), key=key,
+                             description=f"{run.report_dir}/decision.json")
+    create_table_artifact(decision_rows(decision), key=f"{key}-decision",
+                          description=f"held-out CD of the models retraining {run.preset} compared")
 
 
 def on_dask(dask_address: str | None, pipeline: Callable[[str], T]) -> T:
@@ -31,7 +111,7 @@ def on_dask(dask_address: str | None, pipeline: Callable[[str], T]) -> T:
         return pipeline(dask_address or client.scheduler.address)
 
 
-@flow(name="spf2-reproduce", log_prints=True)
+@flow(name="spf2-reproduce", flow_run_name="reproduce-{preset}", log_prints=True)
 def reproduce(
     preset: str = DEFAULT_PRESET,
     config: ReproduceConfig | None = None,
@@ -49,10 +129,12 @@ def reproduce(
     Returns the artifact versions of every stage and the report folder.
     """
     run = resolve_setting(preset, config, store, raw_dir, out_dir)
-    return publish_summary(run, on_dask(dask_address, lambda address: run_seeded(run, nproc, address)))
+    summary = publish_summary(run, on_dask(dask_address, lambda address: run_seeded(run, nproc, address)))
+    publish_front_page("reproduce", run, str(summary["front_page"]))
+    return summary
 
 
-@flow(name="spf2-scaling", log_prints=True)
+@flow(name="spf2-scaling", flow_run_name="scaling-{preset}", log_prints=True)
 def scaling(
     preset: str = DEFAULT_PRESET,
     drives: tuple[int, ...] = (2, 3),
@@ -65,26 +147,56 @@ def scaling(
 ) -> dict[str, object]:
     """Train on 2..n drives (SPFNet holds one of them out for validation), score on the fixed test drives."""
     run = resolve_setting(preset, config, store, raw_dir, out_dir, SCALING_SUFFIX)
-    return on_dask(dask_address, lambda address: scaling_pipeline(run, drives, nproc, address))
+    study = on_dask(dask_address, lambda address: scaling_pipeline(run, drives, nproc, address))
+    publish_front_page("scaling", run, str(study["report"]))
+    return study
 
 
-@flow(name="spf2-retrain", log_prints=True)
+@flow(name="spf2-retrain", flow_run_name="retrain-{preset}", log_prints=True)
 def retrain(
     preset: str = DEFAULT_PRESET,
     config: ReproduceConfig | None = None,
     store: str = DEFAULT_STORE,
     raw_dir: str | None = None,
     add_drives: int = 0,
-    alias: str = PRODUCTION_ALIAS,
+    alias: str | None = None,
     out_dir: str = DEFAULT_REPORTS,
     nproc: int = 1,
     dask_address: str | None = None,
 ) -> dict[str, object]:
-    """Ingest new drives, retrain, maybe promote.
+    """Ingest new drives, retrain, maybe promote (alias ``production-<preset>`` unless ``alias`` is given).
 
     ``add_drives`` > 0 simulates that many more drives first; a missing raw folder is simulated from
     the preset; an existing one (real drives) is only read.
     """
     run = resolve_setting(preset, config, store, raw_dir, out_dir, RETRAIN_SUFFIX)
     decision = on_dask(dask_address, lambda address: retrain_pipeline(run, add_drives, alias, nproc, address))
+    publish_decision_artifacts(run, decision)
     return publish_decision(run, decision)
+
+
+def require_api_server() -> str:
+    """The URL of the Prefect API server at ``PREFECT_API_URL``; InputError saying how to start one when the
+    setting is missing (Prefect's temporary server of a single run cannot schedule) or nothing answers there."""
+    from prefect.client.orchestration import get_client
+    from prefect.settings import get_current_settings
+
+    url = get_current_settings().api.url
+    if not url:
+        raise InputError(f"a schedule needs a Prefect API server and PREFECT_API_URL is not set: {SERVER_HINT}")
+    with get_client(sync_client=True) as client:
+        failure = client.api_healthcheck()
+    if failure is not None:
+        raise InputError(f"a schedule needs a Prefect API server and none answers at PREFECT_API_URL={url} "
+                         f"({failure}): {SERVER_HINT}")
+    return url
+
+
+def serve_retrain(parameters: dict[str, object], cron: str | None = None, interval: float | None = None) -> None:
+    """Serve ``retrain`` with ``parameters`` on a schedule (``cron``, or every ``interval`` seconds) until
+    stopped: the Prefect API server (:func:`require_api_server`) creates the runs, this process runs them,
+    one at a time."""
+    require_api_server()
+    preset = str(parameters.get("preset", DEFAULT_PRESET))
+    retrain.serve(name=artifact_key("retrain", preset), cron=cron, interval=interval, parameters=parameters,
+                  limit=1)

@@ -1,5 +1,8 @@
 """Retraining as unlabeled data grows: ingest what is new, retrain SPFNet, and promote the model
-(alias ``production``) only when it beats the current one on the same held-out drives.
+(alias ``production-<preset>`` unless told otherwise) only when it beats the current one on the same
+held-out drives. Each decision, a refusal too, goes into the alias's history in the store
+(``spf2 artifacts alias production-<preset> --history``); ``decision.json`` in the report folder is
+the last run's.
 
 Run it once (``spf2 retrain``) or on a schedule (``spf2 retrain --cron "0 3 * * *"`` serves the flow
 ``flows.prefect_flows.retrain`` with Prefect). Ingest and training are cached by content: with no new
@@ -13,7 +16,7 @@ import os
 from collections.abc import Callable
 from typing import Any
 
-from flows import DEFAULT_PRESET, DEFAULT_REPORTS, PRODUCTION_ALIAS
+from flows import DEFAULT_PRESET, DEFAULT_REPORTS, production_alias
 from flows.reproduce import ReproduceConfig, RunSetting, resolve_setting
 from flows.tasks import (
     as_prefect_task,
@@ -35,11 +38,13 @@ SUFFIX = "-retrain"
 
 
 def retrain_pipeline(
-    run: RunSetting, add_drives: int, alias: str, nproc: int, address: str | None,
+    run: RunSetting, add_drives: int, alias: str | None, nproc: int, address: str | None,
     call: Callable[..., Any] = as_prefect_task,
 ) -> dict[str, object]:
-    """The stage calls of one retraining (``call(task, *args)`` runs each) -> the promotion decision."""
+    """The stage calls of one retraining (``call(task, *args)`` runs each) -> the promotion decision of
+    ``alias`` (None: ``production-<preset>``)."""
     config, store, raw, report_dir = run.config, run.store, run.raw, run.report_dir
+    alias = alias or production_alias(run.preset)
     sim = config.simulate_params()
     sim = sim.model_copy(update={"drives": drive_count(raw, sim.date, at_least=sim.drives, add=add_drives)})
     if add_drives or not os.path.isdir(raw):
@@ -55,7 +60,9 @@ def retrain_pipeline(
         )
         for model in dict.fromkeys(m for m in (candidate, current) if m)
     }
-    decision = call(promote_task, store, alias, candidate, evals[candidate], current, evals.get(current))
+    decision = call(
+        promote_task, store, alias, candidate, evals[candidate], current, evals.get(current), run.preset
+    )
     return {"dataset": dataset, "test_dataset": test_set, **decision}
 
 
@@ -65,7 +72,7 @@ def retrain_or_reuse(
     store: str = DEFAULT_STORE,
     raw_dir: str | None = None,
     add_drives: int = 0,
-    alias: str = PRODUCTION_ALIAS,
+    alias: str | None = None,
     out_dir: str = DEFAULT_REPORTS,
     nproc: int = 1,
     dask_address: str | None = None,
@@ -83,8 +90,8 @@ def retrain_or_reuse(
 
 
 def publish_decision(run: RunSetting, decision: dict[str, object]) -> dict[str, object]:
-    """The decision, also written to ``decision.json`` (what was compared and whether it was promoted) in
-    the report folder."""
+    """The decision, also written to ``decision.json`` (what was compared, whether it was promoted and why)
+    in the report folder, the last run's; every promotion and refusal is also in the alias's history."""
     os.makedirs(run.report_dir, exist_ok=True)
     with open(os.path.join(run.report_dir, "decision.json"), "w") as f:
         json.dump(decision, f, indent=2)

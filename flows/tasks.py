@@ -6,17 +6,22 @@ runs a task as a Prefect task run (:func:`as_prefect_task`) or, to resolve versi
 or Dask under ``cache_only``, as a plain function (:func:`as_function`, :func:`cached_result`).
 
 The tasks are plain functions, made Prefect tasks only when a flow runs them (:func:`prefect_task`):
-a rerun that finds everything cached never imports Prefect.
+a rerun that finds everything cached never imports Prefect. :func:`runs_as` says how a task's Prefect
+runs look and recover: each is named ``<stage>[what it works on]`` (``train[tiny-ego on dataset
+1a2b3c4d]``), and the tasks that read raw drives or publish (simulate, ingest, the front pages, the
+promotion) are retried after an I/O failure, never after bad input.
 """
 
 from __future__ import annotations
 
 import functools
 import logging
+import os
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import TYPE_CHECKING, Any, NamedTuple, TypeVar
 
 from stages.baselines.stage import BaselineParams, run_baseline
+from stages.core.errors import ArtifactError, InputError
 from stages.core.store import ArtifactStore, CacheMiss, cache_only
 from stages.detect.config import FinetuneParams, TrainDetectorParams
 from stages.detect.stage import DetectParams, run_detect
@@ -55,9 +60,65 @@ from stages.trajectories.train import (
 
 if TYPE_CHECKING:
     from prefect import Task
+    from prefect.client.schemas.objects import TaskRun
+    from prefect.states import State
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
+F = TypeVar("F", bound=Callable[..., Any])
+
+STORAGE_RETRIES = 2
+"""Retries of a task that reads raw drives or publishes, after a failure that is not bad input."""
+RETRY_DELAY_S = 5
+BAD_INPUT = (InputError, ArtifactError)
+"""Failures that a retry would only repeat: bad input and store contents (a missing or corrupt artifact)."""
+
+
+class RunOptions(NamedTuple):
+    """How the Prefect runs of one task look and recover."""
+
+    label: Callable[[dict[str, Any]], str]
+    """What a run works on, from its arguments by name: the part of its name in brackets."""
+    retried: bool
+    """It reads raw drives or publishes: retried ``STORAGE_RETRIES`` times after an I/O failure."""
+
+
+RUN_OPTIONS: dict[Callable[..., Any], RunOptions] = {}
+
+
+def runs_as(label: Callable[[dict[str, Any]], str], retried: bool = False) -> Callable[[F], F]:
+    """Decorator of a task: its Prefect runs are named ``<stage>[label(arguments)]`` and, when ``retried``,
+    retried after a failure that is not bad input. The task itself stays the same plain function."""
+    def register(task: F) -> F:
+        RUN_OPTIONS[task] = RunOptions(label, retried)
+        return task
+    return register
+
+
+def short(version: str) -> str:
+    """The version prefix shown in run names."""
+    return version[:8]
+
+
+def described(store_uri: str, ref: str | None, absent: str = "true future") -> str:
+    """``<stage> <version prefix>`` of an artifact for a run name (only the prefix when the store cannot say;
+    ``clustering`` as it is, None as ``absent``: what the task uses instead)."""
+    if ref is None or ref == "clustering":
+        return ref or absent
+    try:
+        return f"{ArtifactStore(store_uri).get(ref).stage} {short(ref)}"
+    except (ArtifactError, InputError):
+        return short(ref)
+
+
+def lstm(params: TrainForecasterParams) -> str:
+    """The kind of trajectory forecaster a training makes, for its run name."""
+    return "stochastic LSTM" if params.stochastic else "LSTM"
+
+
+def retried_unless_bad_input(task: Task[..., Any], task_run: TaskRun, state: State[Any]) -> bool:
+    """Prefect's retry condition of the retried tasks: True unless the run failed on bad input."""
+    return not isinstance(state.result(raise_on_failure=False), BAD_INPUT)
 
 
 def as_prefect_task(task: Callable[..., T], *args: Any) -> T:
@@ -72,11 +133,20 @@ def as_function(task: Callable[..., T], *args: Any) -> T:
 
 @functools.cache
 def prefect_task(task: Callable[..., T]) -> Task[..., T]:
-    """The Prefect task of ``task`` (named after it, Prefect's own caching off: the stages cache), made once."""
+    """The Prefect task of ``task`` (named after it, its runs named and retried as :func:`runs_as` says,
+    Prefect's own caching off: the stages cache), made once."""
     from prefect import task as prefect_task_of
     from prefect.cache_policies import NO_CACHE
 
-    return prefect_task_of(task, cache_policy=NO_CACHE)
+    options = RUN_OPTIONS[task]
+    stage = task.__name__.removesuffix("_task").replace("_", "-")
+
+    def run_name(parameters: dict[str, Any]) -> str:
+        return f"{stage}[{options.label(parameters)}]"
+
+    retries = {"retries": STORAGE_RETRIES, "retry_delay_seconds": RETRY_DELAY_S,
+               "retry_condition_fn": retried_unless_bad_input} if options.retried else {}
+    return prefect_task_of(task, cache_policy=NO_CACHE, task_run_name=run_name, **retries)
 
 
 def cached_result(pipeline: Callable[[Callable[..., Any]], T]) -> T | None:
@@ -97,24 +167,28 @@ def cached_result(pipeline: Callable[[Callable[..., Any]], T]) -> T | None:
 # data: simulate, ingest, split
 
 
+@runs_as(lambda a: f"{a['params'].preset}, {a['params'].drives} drives", retried=True)
 def simulate_task(params: SimulateParams, raw_dir: str, dask_address: str | None) -> str:
     """Write the simulated drives (existing drives are left as they are)."""
     run_simulate(params, raw_dir, dask_address)
     return raw_dir
 
 
+@runs_as(lambda a: f"{os.path.basename(a['raw_dir'].rstrip('/'))} as {a['range_map']}", retried=True)
 def ingest_task(store_uri: str, raw_dir: str, range_map: str, dask_address: str | None) -> str:
     """The dataset of the KITTI raw drives in ``raw_dir``, projected with range-map preset ``range_map``."""
     params = IngestParams(source="kitti-raw", path=raw_dir, preset=range_map, dask_address=dask_address)
     return run_ingest(ArtifactStore(store_uri), params).version
 
 
+@runs_as(lambda a: f"dataset {short(a['dataset'])}, {a['test_sequences']} test drives")
 def split_task(store_uri: str, dataset: str, test_sequences: int) -> tuple[str, str]:
     """(train, test) dataset versions: the first ``test_sequences`` drives by name are the test set."""
     (train,), test = run_split(ArtifactStore(store_uri), dataset, test_sequences)
     return train.version, test.version
 
 
+@runs_as(lambda a: f"dataset {short(a['dataset'])}, sizes {a['drives']}")
 def subsets_task(store_uri: str, dataset: str, test_sequences: int, drives: tuple[int, ...]) -> tuple[list[str], str]:
     """([train subset version per n], test version): the first n training drives for each n."""
     trains, test = run_split(ArtifactStore(store_uri), dataset, test_sequences, drives)
@@ -124,17 +198,20 @@ def subsets_task(store_uri: str, dataset: str, test_sequences: int, drives: tupl
 # scan forecasting: SPFNet and the baselines
 
 
+@runs_as(lambda a: f"{a['params'].preset} on dataset {short(a['dataset'])}")
 def train_task(store_uri: str, params: TrainParams, dataset: str, nproc: int, threads: int | None = None) -> str:
     """SPFNet trained on a dataset (torchrun with ``nproc`` processes of ``threads`` torch threads)."""
     return run_train(ArtifactStore(store_uri), params, dataset, nproc=nproc, threads=threads).version
 
 
+@runs_as(lambda a: f"model {short(a['model'])} on dataset {short(a['dataset'])}")
 def forecast_task(store_uri: str, model: str, dataset: str, dask_address: str | None, label: str | None = None) -> str:
     """SPFNet's forecasts of every window of a dataset."""
     params = ScanForecastParams(dask_address=dask_address, label=label)
     return run_forecast(ArtifactStore(store_uri), params, model, dataset).version
 
 
+@runs_as(lambda a: f"{a['method']} on dataset {short(a['dataset'])}")
 def baseline_task(store_uri: str, method: str, past: int, future: int, dataset: str, dask_address: str | None) -> str:
     """A baseline's forecasts of every window of a dataset."""
     params = BaselineParams(method=method, past=past, future=future, dask_address=dask_address)
@@ -144,34 +221,40 @@ def baseline_task(store_uri: str, method: str, past: int, future: int, dataset: 
 # detection, ego motion, tracking and trajectories
 
 
+@runs_as(lambda a: f"{described(a['store_uri'], a['detector'])} on {described(a['store_uri'], a['scans'])}")
 def detect_task(store_uri: str, detector: str, scans: str, address: str | None) -> str:
     """Detections of a detector on a dataset's real scans or on a forecasts artifact."""
     return run_detect(ArtifactStore(store_uri), DetectParams(dask_address=address), detector, scans).version
 
 
+@runs_as(lambda a: f"{a['params'].preset} on dataset {short(a['dataset'])}")
 def train_detector_task(store_uri: str, params: TrainDetectorParams, dataset: str, nproc: int,
                         threads: int | None = None) -> str:
     """The learned detector trained on a dataset's real scans and true boxes."""
     return run_train_detector(ArtifactStore(store_uri), params, dataset, nproc, threads=threads).version
 
 
+@runs_as(lambda a: f"model {short(a['detector'])} on forecasts {short(a['forecasts'])}")
 def finetune_detector_task(store_uri: str, params: FinetuneParams, detector: str, forecasts: str, nproc: int,
                            threads: int | None = None) -> str:
     """The learned detector fine-tuned on forecast scans of its training drives and their true boxes."""
     return run_finetune_detector(ArtifactStore(store_uri), params, detector, forecasts, nproc, threads=threads).version
 
 
+@runs_as(lambda a: f"{described(a['store_uri'], a['forecasts'])} of dataset {short(a['dataset'])}")
 def ego_task(store_uri: str, past: int, future: int, dataset: str, forecasts: str | None, address: str | None) -> str:
     """Ego motions of the forecast frames of a forecasts artifact (None: of the true future scans)."""
     params = EgoParams(past=past, future=future, dask_address=address)
     return run_estimate_ego(ArtifactStore(store_uri), params, dataset, forecasts).version
 
 
+@runs_as(lambda a: described(a['store_uri'], a['detections'], "ground-truth boxes"))
 def track_task(store_uri: str, params: TrackParams, dataset: str, detections: str | None) -> str:
     """Past tracks (and whole-sequence tracks) of a detections artifact, or of GT boxes (oracle)."""
     return run_track(ArtifactStore(store_uri), params, dataset, detections).version
 
 
+@runs_as(lambda a: f"{short(a['detections'])}, {described(a['store_uri'], a['forecast_detections'], 'tracker only')}")
 def tracked_trajectories_task(
     store_uri: str, params: TrackParams, dataset: str, detections: str, forecast_detections: str | None,
     ego: str | None,
@@ -182,16 +265,19 @@ def tracked_trajectories_task(
     return run_forecast_tracks(store, TrajectoryForecastParams(forecaster="tracked"), tracks.version).version
 
 
+@runs_as(lambda a: f"{a['params'].forecaster} on tracks {short(a['tracks'])}")
 def forecast_tracks_task(store_uri: str, params: TrajectoryForecastParams, tracks: str, model: str | None) -> str:
     """Detect-then-forecast: trajectories of the tracks alive at each origin."""
     return run_forecast_tracks(ArtifactStore(store_uri), params, tracks, model).version
 
 
+@runs_as(lambda a: f"{lstm(a['params'])} on dataset {short(a['dataset'])}")
 def train_forecaster_task(store_uri: str, params: TrainForecasterParams, dataset: str) -> str:
     """An LSTM trajectory forecaster trained on a dataset's ground-truth tracks."""
     return run_train_trajectory_forecaster(ArtifactStore(store_uri), params, dataset).version
 
 
+@runs_as(lambda a: f"{lstm(a['params'])} on tracks {short(a['tracks'])}")
 def train_forecaster_on_tracks_task(store_uri: str, params: TrainOnTracksParams, tracks: str) -> str:
     """An LSTM trajectory forecaster trained on the tracker's output (a tracks artifact of training drives),
     ground-truth futures as targets."""
@@ -201,11 +287,13 @@ def train_forecaster_on_tracks_task(store_uri: str, params: TrainOnTracksParams,
 # evaluation and reports
 
 
+@runs_as(lambda a: ", ".join(short(v) for v in a['forecasts']))
 def evaluate_scans_task(store_uri: str, forecasts: list[str], params: ScanEvalParams) -> str:
     """CD / EMD of forecasts artifacts; the report files are copied to ``params.out_dir``."""
     return run_evaluate_scans(ArtifactStore(store_uri), params, forecasts).version
 
 
+@runs_as(lambda a: f"{len(a['predictions'])} methods")
 def evaluate_trajectories_task(store_uri: str, predictions: dict[str, str], out_dir: str) -> str:
     """AADE/AFDE of every method on their one ground truth; the JSON report and the ADE-over-recall plot
     are copied to ``out_dir``."""
@@ -216,16 +304,19 @@ def evaluate_trajectories_task(store_uri: str, predictions: dict[str, str], out_
     return report.version
 
 
+@runs_as(lambda a: f"{len(a['detections'])} detection sets")
 def evaluate_detections_task(store_uri: str, params: DetectionEvalParams, detections: dict[str, str]) -> str:
     """AP|R40 of detections artifacts (label -> version) over the area of ``params``."""
     return run_evaluate_detections(ArtifactStore(store_uri), params, detections).version
 
 
+@runs_as(lambda a: f"{len(a['tracks'])} trackers")
 def evaluate_tracking_task(store_uri: str, params: TrackingEvalParams, dataset: str, tracks: dict[str, str]) -> str:
     """CLEAR-MOT and sAMOTA / AMOTA / AMOTP of whole-sequence tracks on the dataset's boxes."""
     return run_evaluate_tracking(ArtifactStore(store_uri), params, dataset, tracks).version
 
 
+@runs_as(lambda a: a['params'].title, retried=True)
 def summary_report_task(
     store_uri: str, params: SummaryParams, scans: str, trajectories: str, tracking: str, detection: str,
     out_dir: str, models: tuple[str, ...] = (),
@@ -239,6 +330,7 @@ def summary_report_task(
     return report.version
 
 
+@runs_as(lambda a: f"{a['params'].title}, {len(a['runs'])} seeds", retried=True)
 def seeds_report_task(store_uri: str, params: SeedsReportParams, runs: list[dict[str, str]], out_dir: str) -> str:
     """The front page over seeds (``README.md``: every headline number as mean ± std), copied to the top of
     the run's report folder, above the per-seed folders."""
@@ -247,6 +339,7 @@ def seeds_report_task(store_uri: str, params: SeedsReportParams, runs: list[dict
     return report.version
 
 
+@runs_as(lambda a: f"sizes {a['drives']}", retried=True)
 def scaling_report_task(store_uri: str, drives: tuple[int, ...], evaluations: list[str], out_dir: str) -> str:
     """CD/EMD over training drives; the report files are copied to ``out_dir``."""
     report = run_evaluate_scaling(ArtifactStore(store_uri), ScalingReportParams(drives=drives), evaluations)
@@ -257,6 +350,7 @@ def scaling_report_task(store_uri: str, drives: tuple[int, ...], evaluations: li
 # promotion of a retrained model
 
 
+@runs_as(lambda a: a['alias'])
 def current_model_task(store_uri: str, alias: str) -> str | None:
     """The model version ``alias`` points at, or None before the first promotion."""
     store = ArtifactStore(store_uri)
@@ -264,14 +358,41 @@ def current_model_task(store_uri: str, alias: str) -> str | None:
     return None if target is None else store.get(target).version
 
 
+@runs_as(lambda a: f"{a['alias']}: candidate {short(a['candidate'])}", retried=True)
 def promote_task(store_uri: str, alias: str, candidate: str, candidate_eval: str, current: str | None,
-                 current_eval: str | None) -> dict[str, object]:
-    """Move ``alias`` to ``candidate`` when there is no current model or the candidate's CD is lower."""
+                 current_eval: str | None, preset: str) -> dict[str, object]:
+    """Move ``alias`` to ``candidate`` when there is no current model or the candidate's held-out CD is lower.
+
+    The decision goes into the alias's history with both CDs, ``preset`` and the reason, a refusal too
+    (with the kept version); a candidate that is the current model decides nothing and is not recorded.
+    """
     store = ArtifactStore(store_uri)
     candidate_cd = single_method_cd(store.get(candidate_eval))
     current_cd = single_method_cd(store.get(current_eval)) if current_eval else None
+    return promotion(store, alias, preset, candidate, candidate_cd, current, current_cd)
+
+
+def promotion(store: ArtifactStore, alias: str, preset: str, candidate: str, candidate_cd: float,
+              current: str | None, current_cd: float | None) -> dict[str, object]:
+    """The promotion decision of ``promote_task`` on the two held-out CDs, carried out and recorded."""
     promote = should_promote(candidate, candidate_cd, current, current_cd)
+    reason = promotion_reason(candidate, candidate_cd, current, current_cd, promote)
+    metrics = {"candidate_cd": candidate_cd, "current_cd": current_cd}
     if promote:
-        store.set_alias(alias, candidate)
+        store.set_alias(alias, candidate, reason, preset, metrics)
+    elif candidate != current:
+        store.keep_alias(alias, reason, preset, metrics)
     return {"alias": alias, "candidate": candidate, "candidate_cd": candidate_cd, "current": current,
-            "current_cd": current_cd, "promoted": promote, "production": store.get(alias).version}
+            "current_cd": current_cd, "promoted": promote, "reason": reason, "production": store.get(alias).version}
+
+
+def promotion_reason(candidate: str, candidate_cd: float, current: str | None, current_cd: float | None,
+                     promoted: bool) -> str:
+    """Why retraining promoted ``candidate`` or kept ``current``, in words (what the alias's history records)."""
+    if current is None or current_cd is None:
+        return f"promoted {candidate}: no current model to compare with (held-out CD {candidate_cd:.4f})"
+    if candidate == current:
+        return f"kept {current}: the candidate is the current model"
+    verb, relation = ("promoted", "below") if promoted else ("refused", "not below")
+    return (f"{verb} {candidate}: held-out CD {candidate_cd:.4f} is {relation} {current_cd:.4f} of the current "
+            f"model {current}")

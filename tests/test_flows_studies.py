@@ -28,7 +28,7 @@ def test_first_retrain_promotes_and_a_new_drive_retrains(studies):
     store_uri, first, second, _ = studies
     store = ArtifactStore(store_uri)
     assert first["promoted"] and first["current"] is None
-    assert store.get("production").version in {first["candidate"], second["candidate"]}
+    assert store.get("production-small").version in {first["candidate"], second["candidate"]}
     assert second["current"] == first["candidate"]
     assert second["candidate"] != first["candidate"]
     assert second["test_dataset"] == first["test_dataset"]
@@ -72,6 +72,6 @@ def test_cached_reruns_need_no_prefect_and_no_dask(studies, monkeypatch):
     assert scaling_or_reuse(preset="small", config=SMALL, drives=(3, 2), store=store_uri, out_dir=out) == study
     decision = retrain_or_reuse(preset="small", config=SMALL, store=store_uri, out_dir=out)
     assert decision["candidate"] == second["candidate"] and decision["test_dataset"] == second["test_dataset"]
-    assert decision["production"] == store.get("production").version == second["production"]
+    assert decision["production"] == store.get("production-small").version == second["production"]
     assert decision["promoted"] is False  # the same candidate against the same production model
     assert {(a.version, a.manifest.created) for a in store.ls()} == before

@@ -3,10 +3,15 @@
 from __future__ import annotations
 
 import json
+from datetime import UTC
+from typing import TYPE_CHECKING
 
 import typer
 
 from stages.core.config import DEFAULT_STORE
+
+if TYPE_CHECKING:
+    from stages.core.store import AliasEvent
 
 StoreOption = typer.Option(DEFAULT_STORE, "--store", help="Artifact store root (any fsspec URI).")
 
@@ -57,11 +62,36 @@ def register(app: typer.Typer) -> None:
             typer.echo(f"{'  ' * depth}{artifact.stage}/{artifact.version}")
 
     @artifacts.command("alias")
-    def alias(name: str, version: str, store: str = StoreOption) -> None:
-        """Point alias NAME (e.g. production) at VERSION."""
+    def alias(
+        name: str,
+        version: str | None = typer.Argument(None, help="Version (or prefix, stage/version, alias) to point NAME at."),
+        history: bool = typer.Option(False, "--history", help="Show NAME's history instead: every move and "
+                                     "every refused promotion, oldest first."),
+        store: str = StoreOption,
+    ) -> None:
+        """Point alias NAME (e.g. production-tiny) at VERSION, or show its history (--history)."""
+        from stages.core.errors import InputError
         from stages.core.store import ArtifactStore
 
-        artifact = ArtifactStore(store).set_alias(name, version)
+        if history == (version is not None):
+            raise InputError("artifacts alias: give either VERSION (point NAME at it) or --history (show it)")
+        art_store = ArtifactStore(store)
+        if history:
+            events = art_store.alias_history(name)
+            for event in events:
+                typer.echo(history_line(event))
+            if not events:
+                typer.echo(f"alias {name}: no history in {store}")
+            return
+        artifact = art_store.set_alias(name, version)
         typer.echo(f"{name} -> {artifact.stage}/{artifact.version}")
 
     app.add_typer(artifacts, name="artifacts")
+
+
+def history_line(event: AliasEvent) -> str:
+    """One event of an alias's history: time (UTC), moved or kept, the artifact, preset, metrics, reason."""
+    metrics = " ".join(f"{k}={'-' if v is None else f'{v:.6g}'}" for k, v in event.metrics.items())
+    fields = [event.time.astimezone(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"), "moved" if event.moved else "kept ",
+              f"{event.stage}/{event.version}", f"preset={event.preset or '-'}", metrics, event.reason]
+    return "  ".join(field for field in fields if field)

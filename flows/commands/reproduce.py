@@ -6,10 +6,12 @@ import json
 
 import typer
 
-from flows import DEFAULT_PRESET, DEFAULT_REPORTS, PRESET_NAMES, PRODUCTION_ALIAS
+from flows import DEFAULT_PRESET, DEFAULT_REPORTS, PRESET_NAMES
+from flows.config_options import ConfigFile, Overrides, resolve
 from stages.core.config import DEFAULT_STORE
 
-PRESET = typer.Option(DEFAULT_PRESET, help=f"End-to-end setting: {', '.join(PRESET_NAMES)} (flows.reproduce.PRESETS).")
+PRESET = typer.Option(None, help=f"End-to-end setting: {', '.join(PRESET_NAMES)} (flows.reproduce.PRESETS; "
+                                 f"default {DEFAULT_PRESET}, or the --config file's).")
 STORE = typer.Option(DEFAULT_STORE, help="Artifact store root (any fsspec URI).")
 RAW_DIR = typer.Option(None, help="KITTI raw drives to use as they are; default: simulate into <store>/_raw/<preset>.")
 OUT = typer.Option(DEFAULT_REPORTS, help="Folder for the human-readable reports.")
@@ -20,7 +22,7 @@ DASK_ADDRESS = typer.Option(None, help="Dask scheduler address; default: a Local
 def register(app: typer.Typer) -> None:
     @app.command("reproduce")
     def reproduce(
-        preset: str = PRESET,
+        preset: str | None = PRESET,
         store: str = STORE,
         raw_dir: str = RAW_DIR,
         out: str = OUT,
@@ -29,14 +31,15 @@ def register(app: typer.Typer) -> None:
         seeds: int | None = typer.Option(
             None, help="Training seeds (each seeded stage run once per seed; front page as mean ± std); "
                        "default: the preset's."),
+        config_file: ConfigFile = None,
+        overrides: Overrides = None,
     ) -> None:
         """Simulate, ingest, train, forecast, run baselines and evaluate; prints the report folder last."""
-        from flows.reproduce import PRESETS, reproduce_or_reuse, variant
-        from stages.core.config import pick_preset
+        from flows.reproduce import reproduce_or_reuse
 
-        config = None if seeds is None else variant(pick_preset(PRESETS, preset, "reproduce"), seeds=seeds)
+        name, config = resolve("reproduce", preset, config_file, overrides, {"--seeds": ("seeds", seeds)}, DEFAULT_PRESET)
         summary = reproduce_or_reuse(
-            preset=preset, config=config, store=store, raw_dir=raw_dir, out_dir=out, nproc=nproc,
+            preset=name, config=config, store=store, raw_dir=raw_dir, out_dir=out, nproc=nproc,
             dask_address=dask_address,
         )
         typer.echo(json.dumps(summary, indent=2))
@@ -44,13 +47,15 @@ def register(app: typer.Typer) -> None:
 
     @app.command("scaling")
     def scaling(
-        preset: str = PRESET,
+        preset: str | None = PRESET,
         drives: str = typer.Option("2,3", help="Comma-separated training-set sizes (drives)."),
         store: str = STORE,
         raw_dir: str = RAW_DIR,
         out: str = OUT,
         nproc: int = NPROC,
         dask_address: str = DASK_ADDRESS,
+        config_file: ConfigFile = None,
+        overrides: Overrides = None,
     ) -> None:
         """Data-scaling study: CD/EMD on fixed test drives vs. training drives; prints the report folder last.
         All cached: no Prefect, no Dask."""
@@ -61,31 +66,38 @@ def register(app: typer.Typer) -> None:
             sizes = tuple(int(n) for n in drives.split(","))
         except ValueError:
             raise InputError(f"--drives: expected comma-separated drive counts such as 2,3, got {drives!r}") from None
-        summary = scaling_or_reuse(preset=preset, drives=sizes, store=store, raw_dir=raw_dir, out_dir=out,
+        name, config = resolve("reproduce", preset, config_file, overrides, default=DEFAULT_PRESET)
+        summary = scaling_or_reuse(preset=name, drives=sizes, config=config, store=store, raw_dir=raw_dir, out_dir=out,
                                    nproc=nproc, dask_address=dask_address)
         typer.echo(json.dumps(summary, indent=2))
         typer.echo(summary["report_dir"])
 
     @app.command("retrain")
     def retrain(
-        preset: str = PRESET,
+        preset: str | None = PRESET,
         store: str = STORE,
         raw_dir: str = RAW_DIR,
         add_drives: int = typer.Option(0, help="Simulate this many new drives first (simulated data only)."),
-        alias: str = typer.Option(PRODUCTION_ALIAS, help="Alias moved to the new model when it is better."),
+        alias: str = typer.Option(None, help="Alias moved to the new model when it is better; default: "
+                                             "production-<preset>."),
         out: str = OUT,
-        cron: str = typer.Option(None, help="Serve the flow on this cron schedule instead of running once."),
+        cron: str = typer.Option(None, help="Serve the flow on this cron schedule instead of running once "
+                                            "(needs a Prefect server: PREFECT_API_URL)."),
         nproc: int = NPROC,
         dask_address: str = DASK_ADDRESS,
+        config_file: ConfigFile = None,
+        overrides: Overrides = None,
     ) -> None:
         """Ingest new drives, retrain SPFNet, promote it if it beats the current model; prints the decision."""
-        from flows.prefect_flows import retrain as retrain_flow
         from flows.retrain import retrain_or_reuse
 
-        parameters = {"preset": preset, "store": store, "raw_dir": raw_dir, "add_drives": add_drives,
+        name, config = resolve("reproduce", preset, config_file, overrides, default=DEFAULT_PRESET)
+        parameters = {"preset": name, "config": config, "store": store, "raw_dir": raw_dir, "add_drives": add_drives,
                       "alias": alias, "out_dir": out, "nproc": nproc, "dask_address": dask_address}
         if cron:
-            retrain_flow.serve(name=f"spf2-retrain-{preset}", cron=cron, parameters=parameters)
+            from flows.prefect_flows import serve_retrain
+
+            serve_retrain(parameters, cron=cron)
             return
         decision = retrain_or_reuse(**parameters)
         typer.echo(json.dumps(decision, indent=2))

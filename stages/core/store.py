@@ -32,14 +32,15 @@ import os
 import re
 import uuid
 from collections.abc import Callable, Iterator
-from typing import Any, BinaryIO, TypeVar
+from datetime import UTC, datetime
+from typing import Annotated, Any, BinaryIO, TypeVar
 
 import fsspec
 import pyarrow as pa
 import pyarrow.parquet as pq
 from filelock import FileLock, Timeout
 from fsspec.implementations.local import LocalFileSystem
-from pydantic import BaseModel, ValidationError
+from pydantic import AwareDatetime, BaseModel, ConfigDict, Field, ValidationError
 
 from schemas.base import check_schema, validate_table
 from schemas.manifest import (
@@ -71,6 +72,8 @@ VERSION = re.compile(r"[0-9a-f]{16}")
 VERSION_PREFIX = re.compile(r"[0-9a-f]{1,16}")
 ALIAS_NAME = re.compile(r"[a-z][a-z0-9_-]{0,63}")
 """What an alias name looks like; one made of hex digits only is refused too (it could be a version prefix)."""
+ALIAS_HISTORY = ".history.jsonl"
+"""An alias's history is ``_aliases/<alias>.history.jsonl`` beside its file ``_aliases/<alias>.json``."""
 
 MetaT = TypeVar("MetaT", bound=ArtifactMeta)
 
@@ -146,6 +149,13 @@ def _refuse_link(path: str, root: str) -> None:
                             "files only, refusing to read it")
 
 
+def _first_problem(exc: ValidationError) -> str:
+    """``field: what is wrong`` of the first error of a stored JSON document that failed validation."""
+    first = exc.errors()[0]
+    where = ".".join(str(p) for p in first["loc"])
+    return f"{where + ': ' if where else ''}{first['msg']}"
+
+
 def _check_alias_name(alias: str) -> None:
     """ArtifactError unless ``alias`` is a valid alias name (never a version or a prefix of one)."""
     if not ALIAS_NAME.fullmatch(alias) or VERSION_PREFIX.fullmatch(alias):
@@ -153,6 +163,28 @@ def _check_alias_name(alias: str) -> None:
             f"invalid alias name {alias!r}: a lowercase letter, then up to 63 of a-z 0-9 _ -, not only hex digits "
             "(those name versions)"
         )
+
+
+Printable = Annotated[str, Field(pattern=r"^[^\x00-\x1f\x7f-\x9f]*$")]
+"""Text without control characters: a history line read from a shared store is printed as it is."""
+
+
+class AliasEvent(BaseModel):
+    """One line of an alias's history: where the alias points after a decision about it, and why."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    stage: str = Field(pattern=f"^{STAGE_NAME.pattern}$")
+    version: str = Field(pattern=f"^{VERSION.pattern}$")
+    """The artifact the alias points at after the event: the new one when it moved, the kept one when not."""
+    time: AwareDatetime
+    """When the event was recorded (UTC)."""
+    moved: bool
+    """True: the alias was moved to stage/version; False: a decision that kept it there (a refused promotion)."""
+    reason: Printable
+    preset: Printable | None = None
+    metrics: dict[Printable, float | None] = {}
+    """What the decision was based on, as the caller gave it (e.g. ``candidate_cd``, ``current_cd``)."""
 
 
 class Artifact:
@@ -518,11 +550,7 @@ class ArtifactStore:
         try:
             manifest = Manifest.model_validate_json(blob)
         except ValidationError as exc:
-            first = exc.errors()[0]
-            where = ".".join(str(p) for p in first["loc"])
-            raise ArtifactError(
-                f"{manifest_path}: unreadable manifest ({where + ': ' if where else ''}{first['msg']})"
-            ) from None
+            raise ArtifactError(f"{manifest_path}: unreadable manifest ({_first_problem(exc)})") from None
         return Artifact(self.fs, path, manifest, self.key)
 
     def exists(self, stage: str, version: str) -> bool:
@@ -780,12 +808,77 @@ class ArtifactStore:
             raise ArtifactError(f"{path}: alias points at {stage!r}/{version!r}, not a stage name and a version")
         return f"{stage}/{version}"
 
-    def set_alias(self, alias: str, ref: str) -> Artifact:
-        """Point ``alias`` (e.g. ``production``) at an existing artifact; returns that artifact."""
+    def set_alias(self, alias: str, ref: str, reason: str = "set by hand", preset: str | None = None,
+                  metrics: dict[str, float | None] | None = None) -> Artifact:
+        """Point ``alias`` (e.g. ``production-tiny``) at an existing artifact and append the move, with
+        ``reason``, ``preset`` and ``metrics``, to the alias's history; returns that artifact."""
         path = self._alias_path(alias)
         artifact = self.get(ref)
         blob = json.dumps({"stage": artifact.stage, "version": artifact.version}).encode()
         self.fs.makedirs(f"{self.root}/{ALIASES}", exist_ok=True)
+        with self._alias_lock(alias):
+            self._replace_file(path, blob)
+            self._append_alias_event(alias, artifact, True, reason, preset, metrics)
+        return artifact
+
+    def keep_alias(self, alias: str, reason: str, preset: str | None = None,
+                   metrics: dict[str, float | None] | None = None) -> Artifact:
+        """Record in the history of ``alias`` a decision that leaves it where it points (e.g. a refused
+        promotion: ``reason`` names what was refused); returns the kept artifact. ArtifactError when the
+        alias does not exist."""
+        with self._alias_lock(alias):
+            target = self.alias_target(alias)
+            if target is None:
+                raise ArtifactError(f"no alias {alias!r} in store {self.uri} to keep")
+            artifact = self._get_exact(target)
+            self._append_alias_event(alias, artifact, False, reason, preset, metrics)
+        return artifact
+
+    def alias_history(self, alias: str) -> list[AliasEvent]:
+        """Every recorded event of ``alias``, oldest first ([] when it has none); ArtifactError naming
+        ``file:line`` of the first corrupt line."""
+        self._require_root()
+        path = self._alias_history_path(alias)
+        if not self.fs.exists(path):
+            return []
+        with self.fs.open(path, "rb") as f:
+            lines = f.read().decode("utf-8", errors="replace").splitlines()
+        events = []
+        for number, line in enumerate(lines, start=1):
+            if not line.strip():
+                continue
+            try:
+                events.append(AliasEvent.model_validate_json(line))
+            except ValidationError as exc:
+                raise ArtifactError(f"{path}:{number}: corrupt alias history line ({_first_problem(exc)})") from None
+        return events
+
+    def _alias_history_path(self, alias: str) -> str:
+        return self._alias_path(alias)[: -len(".json")] + ALIAS_HISTORY
+
+    def _alias_lock(self, alias: str) -> contextlib.AbstractContextManager[Any]:
+        """A local store's OS file lock of one alias (its moves and history appends in one order); elsewhere none."""
+        if not self.is_local:
+            return contextlib.nullcontext()
+        return FileLock(self._alias_path(alias)[: -len(".json")] + _LOCK_SUFFIX)
+
+    def _append_alias_event(self, alias: str, artifact: Artifact, moved: bool, reason: str, preset: str | None,
+                            metrics: dict[str, float | None] | None) -> None:
+        """Append one event to the history of ``alias``: the whole file rewritten (earlier lines byte for byte)
+        and put in place atomically."""
+        event = AliasEvent(stage=artifact.stage, version=artifact.version, time=datetime.now(UTC),
+                           moved=moved, reason=reason, preset=preset, metrics=metrics or {})
+        path = self._alias_history_path(alias)
+        before = b""
+        if self.fs.exists(path):
+            with self.fs.open(path, "rb") as f:
+                before = f.read()
+        if before and not before.endswith(b"\n"):
+            before += b"\n"
+        self._replace_file(path, before + event.model_dump_json().encode() + b"\n")
+
+    def _replace_file(self, path: str, blob: bytes) -> None:
+        """Write ``blob`` to ``path``: on a local store into a temporary sibling renamed over it (never half written)."""
         if self.is_local:
             tmp = f"{path}.{uuid.uuid4().hex[:8]}.tmp"
             with open(tmp, "wb") as f:
@@ -794,7 +887,6 @@ class ArtifactStore:
         else:
             with self.fs.open(path, "wb") as f:
                 f.write(blob)
-        return artifact
 
     def aliases(self) -> dict[str, str]:
         """All readable aliases as {alias: 'stage/version'} (see :meth:`aliases_with_broken`)."""

@@ -86,8 +86,8 @@ def _run(store: ArtifactStore, stage: str, job: TrainingJob, key_params: StagePa
     check_processes(nproc, node, job.params.optim.batch_size, store.uri)
     if node.node_rank > 0:
         version = compute_version(stage, CODE_VERSION, key_params, inputs, threads_key(threads))
-        workdir = store.scratch_dir(stage, version)
-        return follow_node0(store, stage, version, lambda: _launch(store, job, workdir, nproc, node, threads))
+        return follow_node0(store, stage, version, node.node_rank,
+                            lambda workdir: _launch(store, job, workdir, nproc, node, threads))
 
     def build(writer: ArtifactWriter) -> None:
         workdir = store.scratch_dir(stage, writer.version)

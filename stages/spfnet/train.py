@@ -17,7 +17,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import time
 
 from schemas.meta import ModelMeta
 from schemas.rangemap_spec import RangeMapSpec
@@ -28,6 +27,7 @@ from stages.core.training.launch import (
     NodeLaunch,
     check_processes,
     exclusive_workdir,
+    follow_node0,
     run_torchrun,
     torchrun_command,
 )
@@ -103,7 +103,9 @@ def run_train(
     dataset = load_dataset(store, dataset_version)
     dataset_version = dataset.version
     if node.node_rank > 0:
-        return _follow(store, params, dataset_version, nproc, node, threads)
+        version = compute_version(STAGE, CODE_VERSION, params, [dataset_version], threads_key(threads))
+        return follow_node0(store, STAGE, version, node.node_rank,
+                            lambda workdir: _launch(store, dataset_version, params, workdir, nproc, node, threads))
 
     def build(writer: ArtifactWriter) -> None:
         workdir = store.scratch_dir(STAGE, writer.version)
@@ -115,15 +117,3 @@ def run_train(
     return artifact
 
 
-def _follow(store: ArtifactStore, params: TrainParams, dataset_version: str, nproc: int, node: NodeLaunch,
-            threads: int | None, timeout_s: float = 600.0) -> Artifact:
-    """A non-zero node: run its torchrun processes, then wait for node 0's artifact."""
-    version = compute_version(STAGE, CODE_VERSION, params, [dataset_version], threads_key(threads))
-    if not store.exists(STAGE, version):
-        _launch(store, dataset_version, params, store.scratch_dir(STAGE, version), nproc, node, threads)
-    deadline = time.monotonic() + timeout_s
-    while not store.exists(STAGE, version):
-        if time.monotonic() > deadline:
-            raise RuntimeError(f"node {node.node_rank}: node 0 did not publish {STAGE}/{version} in {timeout_s} s")
-        time.sleep(2.0)
-    return store.get(version)

@@ -13,6 +13,7 @@ import contextlib
 import fcntl
 import logging
 import os
+import shutil
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -130,15 +131,22 @@ def check_processes(nproc: int, node: NodeLaunch, global_batch: int, store_uri: 
         raise InputError("distributed training needs a store that every process can see, not memory://")
 
 
-def follow_node0(store: ArtifactStore, stage: str, version: str, launch: Callable[[], None],
+def follow_node0(store: ArtifactStore, stage: str, version: str, node_rank: int, launch: Callable[[str], None],
                  timeout_s: float = 600.0) -> Artifact:
-    """A non-zero node of a multi-node run: run its processes (`launch`), then wait for node 0 to
-    publish ``stage/version`` in the shared store."""
+    """A non-zero node of a multi-node run: run its processes (``launch(workdir)``), then wait for node 0 to
+    publish ``stage/version`` in the shared store.
+
+    The node's work folder is its own, ``<version>-node<rank>`` (only global rank 0, on node 0, checkpoints),
+    removed when its processes end: on a store every node mounts the scratch folder is shared, and waiting
+    there for node 0's lock would never end, since node 0's torchrun waits for this node.
+    """
     if not store.exists(stage, version):
-        launch()
+        workdir = store.scratch_dir(stage, f"{version}-node{node_rank}")
+        launch(workdir)
+        shutil.rmtree(workdir, ignore_errors=True)
     deadline = time.monotonic() + timeout_s
     while not store.exists(stage, version):
         if time.monotonic() > deadline:
-            raise RuntimeError(f"node 0 did not publish {stage}/{version} in {timeout_s} s")
+            raise RuntimeError(f"node {node_rank}: node 0 did not publish {stage}/{version} in {timeout_s} s")
         time.sleep(2.0)
     return store.get(version)
