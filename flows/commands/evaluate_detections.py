@@ -24,21 +24,10 @@ from stages.evaluate.kitti_detection import (
     format_kitti_results,
     kitti_object_eval,
 )
-from stages.track.kitti import camera_to_velo
+from stages.track.kitti import camera_to_velo, parse_floats
 
 LABEL_COLUMNS = 15
 COLUMN_NAMES = "type truncated occluded alpha x1 y1 x2 y2 h w l x y z ry"
-
-
-def _numbers(tokens: list[str], path: Path, line: int) -> np.ndarray:
-    """The numeric columns of one label line (finite floats); InputError naming file and line otherwise."""
-    try:
-        values = np.array([float(t) for t in tokens])
-    except ValueError as err:
-        raise InputError(f"{path}:{line}: not a number ({err})") from None
-    if not np.isfinite(values).all():
-        raise InputError(f"{path}:{line}: NaN or infinite value")
-    return values
 
 
 def read_object_labels(path: Path, results: bool) -> ImageObjects:
@@ -56,7 +45,7 @@ def read_object_labels(path: Path, results: bool) -> ImageObjects:
         if len(tokens) != columns:
             want = f"{COLUMN_NAMES} score" if results else COLUMN_NAMES
             raise InputError(f"{path}:{num}: expected {columns} values ({want}), got {len(tokens)}")
-        values = _numbers(tokens[1:], path, num)
+        values = parse_floats(tokens[1:], path, num, "label")
         if values[1] != int(values[1]):
             raise InputError(f"{path}:{num}: occluded must be an integer level, got {tokens[2]}")
         if not results and tokens[0] != "DontCare" and (values[7:10] <= 0).any():

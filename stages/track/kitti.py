@@ -54,7 +54,7 @@ class KittiDetections:
     alpha: np.ndarray
 
 
-def _floats(values: list[str], path: Path, line: int, what: str) -> np.ndarray:
+def parse_floats(values: list[str], path: Path, line: int, what: str) -> np.ndarray:
     """Parse strings as floats; InputError naming file and line otherwise."""
     try:
         out = np.array([float(v) for v in values])
@@ -153,7 +153,7 @@ def read_detections(path: str | Path, max_range_m: float = DEFAULT_MAX_RANGE_M) 
                 f"{path}:{num}: expected {DETECTION_COLUMNS} comma-separated values "
                 f"(frame, type, x1, y1, x2, y2, score, h, w, l, x, y, z, ry, alpha), got {len(parts)}"
             )
-        vals = _floats([parts[0]] + parts[2:], path, num, "detection")
+        vals = parse_floats([parts[0]] + parts[2:], path, num, "detection")
         _check_integer(vals[0], "frame", parts[0], path, num, minimum=0)
         _check_box(vals[6:9], vals[9:12], path, num, max_range_m)
         rows.append(vals)
@@ -238,7 +238,7 @@ def read_tracks(path: str | Path, max_range_m: float = DEFAULT_MAX_RANGE_M) -> K
         if len(parts) != columns:
             raise InputError(f"{path}:{num}: {len(parts)} values but earlier lines have {columns} "
                              "(labels have 17, results 18 with the score)")
-        vals = _floats([parts[0], parts[1]] + parts[3:], path, num, "track")
+        vals = parse_floats([parts[0], parts[1]] + parts[3:], path, num, "track")
         if parts[2] == "DontCare" or vals[1] < 0:
             continue
         # vals: frame id truncated occluded alpha x1 y1 x2 y2 h w l x y z ry [score]
