@@ -7,11 +7,10 @@ at 0.16 m, PointPillars itself uses these bounds), 64 pillar channels, blocks of
 `tiny`: a 51.2 x 51.2 m grid around the sensor at 0.4 m pillars (128 x 128), two small blocks, output
 cells of 0.8 m, batch 2, mirror and scale augmentation only, 12 epochs. It learns one drive's scene in
 504 steps (tests/test_detect_learns.py). The 12 epochs were chosen by an earlier run of
-benchmarks/detect_generalisation.py that scored its variants on the end-to-end split's *test* drive
-(trained 1,080 steps on 3 drives: AP|R40 BEV Car 82.0 at IoU 0.5 in the grid; 600-step variants 6-30).
-A choice made on a test drive is not a result: the benchmark now scores its variants on a validation
-drive of the training split and leaves the test drive alone; the recipe stays until that rerun says
-otherwise.
+benchmarks/detect_generalisation.py that scored its variants on the end-to-end split's *test* drive.
+Rerun on a validation drive of the training split (README, "The 3D detector"), no variant transfers to
+an unseen drive (AP|R40 BEV Car @0.5 3.7-9.7 against the clustering detector's 62.3, seed 0); the recipe
+stays, as no variant is better beyond the noise of one seed.
 """
 
 from __future__ import annotations
