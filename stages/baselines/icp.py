@@ -8,17 +8,20 @@ points of the earlier scan into the sensor frame of the later one. The ICP itsel
 from __future__ import annotations
 
 import itertools
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from stages.geometry.ego_warp import transform_points
-from stages.geometry.open3d_runtime import o3d
 from stages.geometry.registration import (
     RegistrationConfig,
     register_point_to_plane,
     register_point_to_point,
     target_with_normals,
 )
+
+if TYPE_CHECKING:
+    from stages.geometry.open3d_runtime import o3d
 
 
 class IcpConfig(RegistrationConfig):

@@ -10,7 +10,6 @@ future step s. Averaging motions, their powers and warping points live in stages
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 
 def relative_motions(poses: np.ndarray) -> np.ndarray:
@@ -25,6 +24,8 @@ def rigid_log_mean(first_to_last: np.ndarray, intervals: int) -> np.ndarray:
     Rotation: the rotation vector divided by ``intervals``; translation: solved from the geometric
     series so that applying the result ``intervals`` times reproduces ``first_to_last`` exactly.
     """
+    from scipy.spatial.transform import Rotation
+
     rotvec = Rotation.from_matrix(first_to_last[:3, :3]).as_rotvec() / intervals
     step_rot = Rotation.from_rotvec(rotvec).as_matrix()
     series = sum(np.linalg.matrix_power(step_rot, k) for k in range(intervals))

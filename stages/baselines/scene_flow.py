@@ -11,16 +11,17 @@ Two estimators of the per-point motion (metres per frame, in the sensor frame of
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict
-from scipy.spatial import cKDTree
 
 from stages.baselines.icp import IcpConfig
 from stages.geometry.ego_warp import motion_powers, transform_points
-from stages.geometry.open3d_runtime import o3d
 from stages.geometry.registration import register_point_to_point
+
+if TYPE_CHECKING:
+    from scipy.spatial import cKDTree
 
 
 class SceneFlowConfig(BaseModel):
@@ -50,6 +51,8 @@ def _non_ground(points: np.ndarray, config: SceneFlowConfig) -> np.ndarray:
     """(K,) bool: True for points off the dominant (ground) plane."""
     if len(points) < 3:
         return np.zeros(len(points), dtype=bool)
+    from stages.geometry.open3d_runtime import o3d
+
     o3d.utility.random.seed(config.seed)
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     _, inliers = cloud.segment_plane(config.ground_threshold, 3, 200)
@@ -80,6 +83,8 @@ def _cluster_motion(
     if len(target_idx) < config.cluster_min_points:
         return None
     target = previous[target_idx]
+    from scipy.spatial import cKDTree
+
     back = planar(register_point_to_point(members, target, icp))
     motion = np.linalg.inv(back)
     local = cKDTree(target)
@@ -104,6 +109,10 @@ def cluster_motions(
     of both scans are left out. Returns labels (K,) int and one (4,4) planar motion per moving
     cluster, taking it from the previous frame to now.
     """
+    from scipy.spatial import cKDTree
+
+    from stages.geometry.open3d_runtime import o3d
+
     labels = np.full(len(last), -1, dtype=np.int64)
     moving = np.flatnonzero(_non_ground(last, config))
     previous = previous[_non_ground(previous, config)]
@@ -125,6 +134,8 @@ def cluster_motions(
 
 def nn_flow(last: np.ndarray, previous: np.ndarray, config: SceneFlowConfig) -> np.ndarray:
     """Per-point flow (K,3) m/frame of ``last`` from nearest neighbours in compensated ``previous``."""
+    from scipy.spatial import cKDTree
+
     distance, index = cKDTree(previous).query(last, k=1)
     raw = last - previous[index]
     raw[distance > config.max_flow] = 0.0

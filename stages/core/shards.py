@@ -9,16 +9,19 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pyarrow as pa
-from dask.distributed import Client
 
 from stages.core.compute import each_result
 from stages.core.datasets import DatasetView
 from stages.core.errors import InputError
 from stages.core.store import Artifact, ArtifactWriter
 from stages.core.windows import Window, find_windows
+
+if TYPE_CHECKING:
+    from dask.distributed import Client
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,6 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from stages.detect.base import ScanDetections
-from stages.geometry.open3d_runtime import o3d
 
 _DEG = np.pi / 180.0
 
@@ -113,6 +112,8 @@ def ground_plane(points: np.ndarray, config: ClusteringConfig) -> np.ndarray:
     if len(candidates) < 10:
         low = np.percentile(points[:, 2], 5) if len(points) else 0.0
         return np.array([0.0, 0.0, 1.0, -low])
+    from stages.geometry.open3d_runtime import o3d
+
     o3d.utility.random.seed(config.seed)
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(candidates.astype(np.float64)))
     plane, _ = cloud.segment_plane(config.ground_distance, 3, config.ground_iterations)
@@ -130,6 +131,8 @@ def cluster_labels(points: np.ndarray, config: ClusteringConfig) -> np.ndarray:
     """DBSCAN labels (P,) of points (P, 3): cluster index from 0, -1 for noise."""
     if len(points) == 0:
         return np.zeros(0, np.int64)
+    from stages.geometry.open3d_runtime import o3d
+
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
     return np.asarray(cloud.cluster_dbscan(config.eps, config.min_points, print_progress=False), np.int64)
 

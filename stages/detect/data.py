@@ -11,10 +11,10 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Collection, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pyarrow.compute as pc
-import torch
 
 from schemas.forecasts import forecasts_arrays, shard_names
 from schemas.tables import spec_of
@@ -26,6 +26,9 @@ from stages.detect.augment import augment_scan, sample_rng
 from stages.detect.config import AugmentConfig, DetectorConfig
 from stages.detect.targets import scan_targets
 from stages.geometry.rangemap import unproject
+
+if TYPE_CHECKING:
+    import torch
 
 
 @dataclass(frozen=True)
@@ -184,6 +187,8 @@ class ScanSet:
     def batch(self, indices: Sequence[int], device: torch.device, augment: AugmentConfig | None = None,
               seed: int = 0, epoch: int = 0) -> TensorBatch:
         """Tensors of the scans `indices`; augmented when `augment` is given."""
+        import torch
+
         points, targets = [], []
         for index in indices:
             cloud, boxes, labels = self.labelled(index)

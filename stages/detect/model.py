@@ -3,18 +3,19 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
 
 from stages.core.errors import InputError
 from stages.core.store import Artifact
-from stages.core.weights import load_weights
 from stages.detect.base import ScanDetections
 from stages.detect.config import TrainDetectorParams
-from stages.detect.decode import decode_maps
-from stages.detect.network import PillarDetectorNet
+
+if TYPE_CHECKING:
+    import torch
+
+    from stages.detect.network import PillarDetectorNet
 
 MODEL_FILE = "model.pt"
 DETECTOR_STAGES = ("train-detector", "finetune-detector")
@@ -42,6 +43,10 @@ class LearnedDetector:
 
     def detect_many(self, scans: list[np.ndarray], batch_size: int = 8) -> list[ScanDetections]:
         """Boxes in each of several scans, `batch_size` scans per forward pass."""
+        import torch
+
+        from stages.detect.decode import decode_maps
+
         out: list[ScanDetections] = []
         for start in range(0, len(scans), batch_size):
             chunk = [torch.from_numpy(np.ascontiguousarray(np.asarray(s, np.float32)[:, :3])).to(self.device)
@@ -53,6 +58,8 @@ class LearnedDetector:
 
 def detector_from_payload(payload: dict[str, Any], device: str = "cpu") -> LearnedDetector:
     """Rebuild a LearnedDetector from a `model_payload` dict."""
+    from stages.detect.network import PillarDetectorNet
+
     params = TrainDetectorParams.model_validate(payload["params"])
     net = PillarDetectorNet(params.model)
     net.load_state_dict(payload["state_dict"])
@@ -64,5 +71,7 @@ def load_detector(artifact: Artifact, device: str = "cpu") -> LearnedDetector:
     """The detector of a `train-detector` or `finetune-detector` artifact, on `device`, in eval mode."""
     if artifact.stage not in DETECTOR_STAGES or MODEL_FILE not in artifact.files:
         raise InputError(f"{artifact.version} is a {artifact.stage!r} artifact, not a trained detector")
+    from stages.core.weights import load_weights
+
     payload = load_weights(artifact, MODEL_FILE)
     return detector_from_payload(payload, device)

@@ -19,11 +19,10 @@ import importlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 import pyarrow as pa
-from dask.distributed import Client
 from pydantic import BaseModel, Field
 
 from schemas.detections import DETECTIONS_FILE, DETECTIONS_SCHEMA, detections_table
@@ -39,6 +38,9 @@ from stages.detect.base import Detector, ScanDetections
 from stages.detect.data import sequence_name
 from stages.detect.model import DETECTOR_STAGES, load_detector
 from stages.geometry.rangemap import unproject
+
+if TYPE_CHECKING:
+    from dask.distributed import Client
 
 CODE_VERSION = "1"
 STAGE = "detections"

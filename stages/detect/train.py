@@ -38,7 +38,6 @@ from stages.core.training.launch import (
 from stages.detect.config import FinetuneParams, TrainDetectorParams, TrainingJob
 from stages.detect.data import require_boxes
 from stages.detect.model import DETECTOR_STAGES
-from stages.detect.trainer import RESULT_DIR, RESULT_FILES, train_worker
 
 CODE_VERSION = "1"
 DETECTOR_NAME = "CenterPoint-pillars"
@@ -50,6 +49,8 @@ def _launch(store: ArtifactStore, job: TrainingJob, workdir: str, nproc: int, no
             threads: int | None) -> None:
     """Train in this process (one process, one node) or under torchrun; raises if training fails.
     Holds the work folder's lock (waits while another training runs in it)."""
+    from stages.detect.trainer import train_worker
+
     with exclusive_workdir(workdir) as lock:
         if nproc == 1 and node.nnodes == 1:
             train_worker(store, job, workdir, threads)
@@ -64,6 +65,8 @@ def _launch(store: ArtifactStore, job: TrainingJob, workdir: str, nproc: int, no
 
 def _publish(writer: ArtifactWriter, folder: str, job: TrainingJob) -> None:
     """Copy rank 0's result files into the artifact, with config.json and summary metadata."""
+    from stages.detect.trainer import RESULT_FILES
+
     missing = [name for name in RESULT_FILES if not os.path.exists(os.path.join(folder, name))]
     if missing:
         raise RuntimeError(f"training finished without writing {missing} to {folder}")
@@ -90,6 +93,8 @@ def _run(store: ArtifactStore, stage: str, job: TrainingJob, key_params: StagePa
                             lambda workdir: _launch(store, job, workdir, nproc, node, threads))
 
     def build(writer: ArtifactWriter) -> None:
+        from stages.detect.trainer import RESULT_DIR
+
         workdir = store.scratch_dir(stage, writer.version)
         _launch(store, job, workdir, nproc, node, threads)
         _publish(writer, os.path.join(workdir, RESULT_DIR), job)

@@ -25,7 +25,6 @@ from schemas.tables import frames_arrays, spec_of
 from stages.core.errors import InputError
 from stages.core.shards import read_points_by_frame
 from stages.core.store import Artifact
-from stages.geometry.distances import chamfer_np
 from stages.geometry.emd import EMD_POINTS, emd
 from stages.geometry.rangemap import unproject
 
@@ -59,6 +58,8 @@ def frame_metrics(
     pred: np.ndarray, true: np.ndarray, emd_points: int = EMD_POINTS, seed: int = 0
 ) -> dict[str, float]:
     """cd (m^2, mean form), cd_sum (m^2) and emd (m) of pred (P,3) against true (T,3), both non-empty."""
+    from stages.geometry.distances import chamfer_np  # it imports torch
+
     return {
         "cd": chamfer_np(pred, true, "mean"),
         "cd_sum": chamfer_np(pred, true, "sum"),

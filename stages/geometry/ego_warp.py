@@ -19,7 +19,6 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from schemas.rangemap_spec import RangeMapSpec
 from stages.geometry.rangemap import project, ring_indices
@@ -52,6 +51,8 @@ def adjacent_motions(
 
 def average_motion(motions: np.ndarray) -> np.ndarray:
     """Average of rigid motions (K, 4, 4): chordal mean rotation, mean translation -> (4, 4) float64."""
+    from scipy.spatial.transform import Rotation
+
     motions = np.asarray(motions, dtype=np.float64)
     average = np.eye(4)
     average[:3, :3] = Rotation.from_matrix(motions[:, :3, :3]).mean().as_matrix()

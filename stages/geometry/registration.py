@@ -6,10 +6,13 @@ A registration returns the rigid 4x4 transform that maps source points onto the 
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from pydantic import BaseModel, ConfigDict
 
-from stages.geometry.open3d_runtime import o3d
+if TYPE_CHECKING:
+    from stages.geometry.open3d_runtime import o3d
 
 
 class RegistrationConfig(BaseModel):
@@ -29,12 +32,16 @@ class RegistrationConfig(BaseModel):
 
 def to_cloud(points: np.ndarray, voxel: float) -> o3d.geometry.PointCloud:
     """(K,3) points -> voxel-down-sampled open3d cloud."""
+    from stages.geometry.open3d_runtime import o3d
+
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)[:, :3]))
     return cloud.voxel_down_sample(voxel) if voxel > 0 else cloud
 
 
 def target_with_normals(points: np.ndarray, config: RegistrationConfig) -> o3d.geometry.PointCloud:
     """(K,3) points -> down-sampled cloud with normals, the target of point-to-plane ICP."""
+    from stages.geometry.open3d_runtime import o3d
+
     cloud = to_cloud(points, config.voxel)
     cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=config.normal_radius, max_nn=30))
     return cloud
@@ -44,6 +51,8 @@ def register_point_to_point(
     source: np.ndarray, target: np.ndarray, config: RegistrationConfig, init: np.ndarray | None = None
 ) -> np.ndarray:
     """Point-to-point ICP (Besl & McKay): transform (4,4) taking source (K,3) onto target (L,3)."""
+    from stages.geometry.open3d_runtime import o3d
+
     result = o3d.pipelines.registration.registration_icp(
         to_cloud(source, config.voxel),
         to_cloud(target, config.voxel),
@@ -59,6 +68,8 @@ def register_point_to_plane(
     source: np.ndarray, target: o3d.geometry.PointCloud, config: RegistrationConfig, init: np.ndarray
 ) -> np.ndarray:
     """Point-to-plane ICP of source (K,3) onto a target cloud that has normals -> (4,4)."""
+    from stages.geometry.open3d_runtime import o3d
+
     result = o3d.pipelines.registration.registration_icp(
         to_cloud(source, config.voxel),
         target,

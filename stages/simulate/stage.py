@@ -6,7 +6,6 @@ import logging
 import os
 from pathlib import Path
 
-from dask.distributed import as_completed
 from tqdm import tqdm
 
 from stages.core.compute import dask_client
@@ -69,6 +68,8 @@ def run_simulate(params: SimulateParams, out_dir: str, dask_address: str | None 
         return []
     check_may_build(f"simulated drives {missing} of {out_dir}")
     workers = n_workers or min(len(missing), os.cpu_count() or 1)
+    from dask.distributed import as_completed
+
     written: dict[int, str] = {}
     with dask_client(dask_address, n_workers=workers, processes=processes) as client:
         futures = {client.submit(simulate_and_write, params, n, str(Path(out_dir)), pure=False): n for n in missing}

@@ -32,7 +32,6 @@ from stages.core.training.launch import (
     torchrun_command,
 )
 from stages.spfnet.config import TrainParams
-from stages.spfnet.trainer import RESULT_DIR, RESULT_FILES, train_worker
 
 CODE_VERSION = "1"
 STAGE = "train"
@@ -50,6 +49,8 @@ def _launch(store: ArtifactStore, dataset_version: str, params: TrainParams, wor
             nproc: int, node: NodeLaunch, threads: int | None) -> None:
     """Train in this process (one process, one node) or under torchrun; raises if training fails.
     Holds the work folder's lock (waits while another training runs in it)."""
+    from stages.spfnet.trainer import train_worker
+
     with exclusive_workdir(workdir) as lock:
         if nproc == 1 and node.nnodes == 1:
             train_worker(store, dataset_version, params, workdir, threads)
@@ -62,6 +63,8 @@ def _launch(store: ArtifactStore, dataset_version: str, params: TrainParams, wor
 
 def _publish_result(writer: ArtifactWriter, folder: str, params: TrainParams, spec: RangeMapSpec) -> None:
     """Copy the result files of rank 0 into the artifact, with config.json and the ModelMeta."""
+    from stages.spfnet.trainer import RESULT_FILES
+
     missing = [name for name in RESULT_FILES if not os.path.exists(os.path.join(folder, name))]
     if missing:
         raise RuntimeError(f"training finished without writing {missing} to {folder}")
@@ -108,6 +111,8 @@ def run_train(
                             lambda workdir: _launch(store, dataset_version, params, workdir, nproc, node, threads))
 
     def build(writer: ArtifactWriter) -> None:
+        from stages.spfnet.trainer import RESULT_DIR
+
         workdir = store.scratch_dir(STAGE, writer.version)
         _launch(store, dataset_version, params, workdir, nproc, node, threads)
         _publish_result(writer, os.path.join(workdir, RESULT_DIR), params, dataset.spec)

@@ -20,7 +20,6 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import TypeVar
 
-import torch
 from pydantic import BaseModel
 
 from stages.core.errors import InputError
@@ -121,8 +120,11 @@ def check_processes(nproc: int, node: NodeLaunch, global_batch: int, store_uri: 
     that does not split evenly, or a multi-process run on an in-memory store."""
     if nproc < 1:
         raise InputError(f"--nproc must be >= 1, got {nproc}")
-    if torch.cuda.is_available() and nproc > torch.cuda.device_count():
-        raise InputError(f"--nproc {nproc} exceeds the {torch.cuda.device_count()} GPUs of this node")
+    if nproc > 1:
+        import torch  # only here: a cache hit of a one-process run never imports torch
+
+        if torch.cuda.is_available() and nproc > torch.cuda.device_count():
+            raise InputError(f"--nproc {nproc} exceeds the {torch.cuda.device_count()} GPUs of this node")
     if global_batch % (nproc * node.nnodes):
         raise InputError(
             f"batch size {global_batch} is not divisible by the {nproc * node.nnodes} training processes"

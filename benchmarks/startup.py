@@ -1,0 +1,106 @@
+"""Benchmark: start-up of the `spf2` command and a rerun that is all cache hits (issue 25 item 3).
+
+Two cases, each a fresh process (wall clock from start to exit, and its CPU seconds, user + system),
+this code against the code of `--baseline` (git archive), side by side in one run:
+
+- `spf2 --help`: the CLI's own start-up (it imports no stage that needs torch, Dask or Prefect).
+- `spf2 reproduce` rerun on a store that holds the whole run (what the command calls,
+  `flows.reproduce.reproduce_or_reuse`): every version resolved under ``cache_only``; the stage modules
+  import torch, open3d, Dask and Prefect only in the code that builds. `--store` is a finished store of
+  `--preset` (e.g. a copy of a `tiny` run's); `--small` uses the test flow setting (tests/flow_config.py
+  SMALL) instead of the preset. The store is only read; the reports go to a temporary folder.
+
+Target: the cached `tiny` rerun <= 3 s of CPU on 2 cores. The load average is recorded before and after
+(other jobs share the machine, so the wall seconds count waiting for a core; the CPU seconds do not).
+
+Usage: python benchmarks/startup.py --store DIR [--preset tiny | --small] [--repeats 3] [--baseline 8c0190f]
+Writes JSON to stdout and to benchmarks/results/startup.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from _baseline import REPO, baseline_tree
+
+RESULTS = Path(__file__).resolve().parent / "results" / "startup.json"
+HELP = "import sys; sys.argv[0] = 'spf2'; from flows.cli import app; app()"
+RERUN = ("import sys; sys.path.insert(0, 'tests'); from flows.reproduce import PRESETS, reproduce_or_reuse; "
+         "config = __import__('flow_config').SMALL if sys.argv[3] == 'small' else PRESETS[sys.argv[3]]; "
+         "reproduce_or_reuse(preset=sys.argv[3], config=config, store=sys.argv[1], out_dir=sys.argv[2])")
+
+
+def _children_cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def timed(tree: str, code: str, args: list[str]) -> tuple[float, float]:
+    """(wall, CPU) seconds of ``python -c CODE ARGS`` run in ``tree`` with it first on the path; it must succeed."""
+    env = {**os.environ, "PYTHONPATH": tree, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}
+    cpu = _children_cpu()
+    start = time.perf_counter()
+    done = subprocess.run([sys.executable, "-c", code, *args], cwd=tree, env=env, check=False,
+                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    wall = time.perf_counter() - start
+    if done.returncode:
+        raise RuntimeError(f"{code[:40]}... {args} failed with exit code {done.returncode}:\n{done.stderr[-3000:]}")
+    return wall, _children_cpu() - cpu
+
+
+def case(tree: str, code: str, args: list[str], repeats: int) -> dict[str, object]:
+    """Medians and every run of ``repeats`` runs."""
+    runs = [timed(tree, code, args) for _ in range(repeats)]
+    walls, cpus = [round(w, 2) for w, _ in runs], [round(c, 2) for _, c in runs]
+    return {"wall_median_s": round(statistics.median(walls), 2), "cpu_median_s": round(statistics.median(cpus), 2),
+            "wall_s": walls, "cpu_s": cpus}
+
+
+def side_by_side(new: dict[str, object], old: dict[str, object]) -> dict[str, object]:
+    return {"this_code": new, "baseline_code": old,
+            "cpu_speedup": round(float(old["cpu_median_s"]) / float(new["cpu_median_s"]), 2),
+            "wall_speedup": round(float(old["wall_median_s"]) / float(new["wall_median_s"]), 2)}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--store", required=True, help="a store holding every artifact of the run (only read)")
+    parser.add_argument("--preset", default="tiny")
+    parser.add_argument("--small", action="store_true", help="the test flow setting instead of --preset")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--baseline", default="8c0190f", help="commit whose code the cases compare with")
+    args = parser.parse_args()
+    setting = "small" if args.small else args.preset
+    result: dict[str, object] = {
+        "machine": f"{platform.node()}, {os.cpu_count()} cores",
+        "load_average_before": os.getloadavg(),
+        "baseline_commit": args.baseline,
+        "setting": setting,
+        "store": os.path.abspath(args.store),
+    }
+    before = baseline_tree(args.baseline)
+    with tempfile.TemporaryDirectory() as reports:
+        rerun = [os.path.abspath(args.store), reports, setting]
+        # interleaved so that both see the same load
+        new_help, old_help = case(REPO, HELP, ["--help"], args.repeats), case(before, HELP, ["--help"], args.repeats)
+        new_rerun, old_rerun = case(REPO, RERUN, rerun, args.repeats), case(before, RERUN, rerun, args.repeats)
+    result["spf2_help"] = side_by_side(new_help, old_help)
+    result["cached_rerun"] = {**side_by_side(new_rerun, old_rerun), "target_cpu_s": 3.0}
+    result["load_average_after"] = os.getloadavg()
+    RESULTS.parent.mkdir(exist_ok=True)
+    RESULTS.write_text(json.dumps(result, indent=2) + "\n")
+    print(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()
