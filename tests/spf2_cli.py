@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -35,7 +36,10 @@ def run_spf2(*args: str, timeout: float = 300, **env: str) -> subprocess.Complet
 
 def start_spf2(*args: str, **env: str) -> subprocess.Popen[str]:
     """Start ``spf2 ARGS`` without waiting, in its own process group (signal it with killpg); stdout and
-    stderr are pipes."""
+    stderr are pipes. It handles Ctrl-C as a command typed in a terminal does, also when the tests run as a
+    background job (whose processes inherit an ignored SIGINT from the shell)."""
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:  # a child inherits an ignored SIGINT, not a handler
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     return subprocess.Popen(
         spf2_command(*args), cwd=ROOT, env=cli_env(**env), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         start_new_session=True,
