@@ -42,20 +42,43 @@ PROJECT_LOGGERS = ("stages", "flows")
 SERVER_HINT = "start one with `prefect server start` and `export PREFECT_API_URL=http://127.0.0.1:4200/api`"
 
 
+class RunRecordsOnly(logging.Filter):
+    """Passes a record only inside a Prefect flow or task run: outside one (a stage called directly in a
+    process that imported this module) Prefect's API handler would warn on every record instead."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        from prefect.context import FlowRunContext, TaskRunContext
+
+        return FlowRunContext.get() is not None or TaskRunContext.get() is not None
+
+
+class ForwardToRun(logging.Handler):
+    """Hands a record of the project's loggers to Prefect's run-log handlers, inside a run only."""
+
+    def __init__(self, targets: list[logging.Handler]) -> None:
+        super().__init__()
+        self.targets = targets
+        self.addFilter(RunRecordsOnly())
+
+    def emit(self, record: logging.LogRecord) -> None:
+        for target in self.targets:
+            if record.levelno >= target.level:
+                target.handle(record)
+
+
 def forward_project_logs() -> None:
     """Send the records of the loggers ``stages`` and ``flows`` to the logs of the Prefect run they happen in.
 
     What Prefect does for the loggers named in ``PREFECT_LOGGING_EXTRA_LOGGERS`` when it is imported (the
-    handlers of its ``prefect.extra`` logger are added to them), done here so that it also holds when Prefect
-    was imported first (a worker's flow run); each handler is added once. The loggers keep the process's
-    level: warnings, INFO too with ``spf2 -v`` or ``PREFECT_LOGGING_ROOT_LEVEL=INFO``.
+    handlers of its ``prefect.extra`` logger serve them), done here so that it also holds when Prefect was
+    imported first (a worker's flow run), once per logger, and only for records inside a run. The loggers
+    keep the process's level: warnings, INFO too with ``spf2 -v`` or ``PREFECT_LOGGING_ROOT_LEVEL=INFO``.
     """
-    handlers = logging.getLogger("prefect.extra").handlers
+    targets = logging.getLogger("prefect.extra").handlers
     for name in PROJECT_LOGGERS:
         logger = logging.getLogger(name)
-        for handler in handlers:
-            if handler not in logger.handlers:
-                logger.addHandler(handler)
+        if not any(isinstance(handler, ForwardToRun) for handler in logger.handlers):
+            logger.addHandler(ForwardToRun(targets))
 
 
 forward_project_logs()
