@@ -183,16 +183,6 @@ def test_non_utf8_raw_drive_files_name_the_file(tmp_path: Path) -> None:
 # --- spf2 detect --scans ----------------------------------------------------------------------------------
 
 
-@pytest.fixture()
-def scans(tmp_path: Path) -> Path:
-    """A folder with one valid 500-point scan."""
-    folder = tmp_path / "scans"
-    folder.mkdir()
-    points = np.c_[np.random.default_rng(0).uniform(-20, 20, (500, 3)), np.zeros(500)].astype(np.float32)
-    points.tofile(folder / "000000.bin")
-    return folder
-
-
 def _detect(scans: Path, out: Path, store: Path, *options: str) -> str:
     """The error line of `spf2 detect --model clustering --scans SCANS --out OUT` with `options`."""
     return one_line_error(run_spf2("detect", "--model", "clustering", "--scans", scans, "--out", out,

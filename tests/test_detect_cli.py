@@ -5,9 +5,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
-import pytest
-
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
@@ -21,15 +18,6 @@ def one_error_line(result: subprocess.CompletedProcess) -> str:
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
     return lines[0]
-
-
-@pytest.fixture()
-def scans(tmp_path: Path) -> Path:
-    folder = tmp_path / "scans"
-    folder.mkdir()
-    points = np.c_[np.random.default_rng(0).uniform(-20, 20, (500, 3)), np.zeros(500)].astype(np.float32)
-    points.tofile(folder / "000000.bin")
-    return folder
 
 
 def test_bad_input_is_one_line_naming_the_file(tmp_path: Path, scans: Path) -> None:
