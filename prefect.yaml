@@ -1,4 +1,4 @@
-# Nightly retraining of SPFNet as a Prefect deployment on a process work pool.
+# Nightly retraining of the SPF2 pipeline as a Prefect deployment on a process work pool.
 # Step by step in README.md ("Scheduled retraining with Prefect"); in short, from the repository root:
 #   prefect server start                                  # one terminal
 #   export PREFECT_API_URL=http://127.0.0.1:4200/api      # every other terminal
@@ -12,7 +12,7 @@ prefect-version: 3.9.8
 
 deployments:
   - name: spf2-retrain-tiny
-    description: Ingest new drives, retrain SPFNet, promote it (alias production-tiny) if its held-out CD is lower.
+    description: Ingest new drives, retrain SPFNet, re-fine-tune the detector on its forecasts, promote the pipeline (alias production-tiny) by the rule over held-out CD and SPF2 AADE.
     entrypoint: flows/prefect_flows.py:retrain
     parameters:
       preset: tiny

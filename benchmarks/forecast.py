@@ -28,9 +28,8 @@ from schemas.meta import DatasetMeta, ForecastsMeta
 from schemas.rangemap_spec import RangeMapSpec
 from stages.baselines.stage import BaselineParams, run_baseline
 from stages.core.store import Artifact, ArtifactStore
-from stages.spfnet.checkpoint import model_payload
+from stages.spfnet.checkpoint import publish_untrained
 from stages.spfnet.config import TrainParams
-from stages.spfnet.models import build_model
 from stages.spfnet.presets import get_preset as train_preset
 from stages.spfnet.stage import ScanForecastParams, run_forecast
 
@@ -38,15 +37,8 @@ RESULTS = Path(__file__).resolve().parent / "results" / "forecast.json"
 
 
 def model_artifact(store: ArtifactStore, params: TrainParams, spec: RangeMapSpec) -> Artifact:
-    """A randomly initialised SPFNet published with the train stage's model.pt layout."""
-    torch.manual_seed(0)
-    model = build_model(params.model, (spec.height, spec.width))
-
-    def build(writer) -> None:
-        with writer.open("model.pt") as f:
-            torch.save(model_payload(model, params, spec), f)
-
-    return store.run_stage("train", "bench", params, [], build)
+    """A randomly initialised SPFNet published with the train stage's layout."""
+    return publish_untrained(store, params, spec, "bench")
 
 
 def timed(run) -> tuple[float, Artifact]:

@@ -32,14 +32,13 @@ from _data import simulated_dataset
 
 from schemas.meta import ForecastsMeta
 from schemas.rangemap_spec import RangeMapSpec
-from stages.core.store import ArtifactStore, ArtifactWriter
+from stages.core.store import ArtifactStore
 from stages.core.training.distributed import ProcessContext
 from stages.geometry.distances import chamfer_masked, pad_clouds
 from stages.geometry.rangemap import get_preset as range_preset
 from stages.geometry.rangemap import unproject_torch
-from stages.spfnet.checkpoint import model_payload
+from stages.spfnet.checkpoint import publish_untrained
 from stages.spfnet.losses import mask_logit_threshold
-from stages.spfnet.models import build_model
 from stages.spfnet.presets import get_preset
 from stages.spfnet.stage import ScanForecastParams, run_forecast
 from stages.spfnet.trainer import TrainingRun, _tensor_batch
@@ -91,15 +90,7 @@ def training(store: ArtifactStore, dataset: str, preset: str, batch: int, steps:
 
 def forecasting(store: ArtifactStore, dataset: str, preset: str, spec: RangeMapSpec, batch: int, device: str) -> dict:
     """Windows/s of the forecast stage with a randomly initialised model (weights do not change the cost)."""
-    params = get_preset(preset)
-    torch.manual_seed(0)
-    model = build_model(params.model, (spec.height, spec.width))
-
-    def build(writer: ArtifactWriter) -> None:
-        with writer.open("model.pt") as f:
-            torch.save(model_payload(model, params, spec), f)
-
-    model_version = store.run_stage("train", "gpu-bench", params, [], build).version
+    model_version = publish_untrained(store, get_preset(preset), spec, "gpu-bench").version
     forecast = ScanForecastParams(batch_size=batch, device=device, processes=False, workers=1,
                                   label=f"bench-{uuid.uuid4().hex[:6]}")
     start = time.perf_counter()

@@ -8,7 +8,7 @@ something has to be built. ``retrain`` is also what ``spf2 retrain --cron`` serv
 
 What a run shows in Prefect: its name (``retrain-<preset>``; each task run ``<stage>[what it works
 on]``, :func:`flows.tasks.runs_as`), its front page as a markdown artifact with the stable key
-``spf2-<flow>-<preset>`` (retraining: its decision, and the compared models as the table artifact
+``spf2-<flow>-<preset>`` (retraining: its decision, and the compared pipelines as the table artifact
 ``spf2-retrain-<preset>-decision``), and the records of the project's loggers ``stages`` and
 ``flows`` in its logs (:func:`forward_project_logs`).
 
@@ -100,21 +100,39 @@ def publish_front_page(flow_name: str, run: RunSetting, report: str) -> None:
 
 
 def decision_rows(decision: dict[str, object]) -> list[dict[str, object]]:
-    """The models a retraining compared: the candidate, and the current model when there was one."""
-    rows = [{"model": "candidate", "version": decision["candidate"], "held-out CD (m^2)": decision["candidate_cd"]}]
-    if decision["current"] is not None:
-        rows.append({"model": "current", "version": decision["current"], "held-out CD (m^2)": decision["current_cd"]})
+    """The pipelines a retraining compared: the candidate, and the current one when there was one (a
+    different one), with their parts and held-out scores."""
+    rows = []
+    for who in ("candidate", "current"):
+        version = decision[who]
+        if version is None or (who == "current" and version == decision["candidate"]):
+            continue
+        parts = decision["pipelines"][version]
+        rows.append({"pipeline": who, "version": version, "SPFNet": parts["spfnet"],
+                     "detector": parts["forecast_detector"], "held-out CD (m^2)": decision[f"{who}_cd"],
+                     "SPF2 AADE (m)": decision[f"{who}_aade"], "SPF2 AFDE (m)": decision[f"{who}_afde"]})
     return rows
 
 
+def number(value: object, digits: int) -> str:
+    return "-" if value is None else f"{value:.{digits}f}"
+
+
 def decision_markdown(run: RunSetting, decision: dict[str, object]) -> str:
-    """The front page of a retraining: what it decided, why, and the models it compared."""
-    verdict = "promoted the candidate" if decision["promoted"] else "kept the current model"
+    """The front page of a retraining: what it decided, why, by which rule, and the pipelines it compared."""
+    verdict = "promoted the candidate" if decision["promoted"] else "kept the current pipeline"
     alias = decision["alias"]
+    rule = decision["rule"]
     outcome = f"`{alias}` -> `{decision['production']}`: {decision['reason']}."
-    lines = [f"# Retraining `{run.preset}`: {verdict}", "", outcome, "", "| model | version | held-out CD (m^2) |",
-             "|---|---|---:|"]
-    lines += [f"| {r['model']} | `{r['version']}` | {r['held-out CD (m^2)']:.4f} |" for r in decision_rows(decision)]
+    lines = [f"# Retraining `{run.preset}`: {verdict}", "", outcome, "",
+             (f"Rule (stages.evaluate.promotion.PromotionRule): promote iff there is no current pipeline, or the "
+              f"candidate's held-out CD is at most {rule['cd_tolerance']:.0%} above the current's and its SPF2 "
+              f"AADE is lower by more than {rule['aade_margin']:.3f} m."), "",
+             "| pipeline | version | SPFNet | detector | held-out CD (m^2) | SPF2 AADE (m) | SPF2 AFDE (m) |",
+             "|---|---|---|---|---:|---:|---:|"]
+    lines += [f"| {r['pipeline']} | `{r['version']}` | `{r['SPFNet']}` | `{r['detector']}` | "
+              f"{number(r['held-out CD (m^2)'], 4)} | {number(r['SPF2 AADE (m)'], 3)} | {number(r['SPF2 AFDE (m)'], 3)} |"
+              for r in decision_rows(decision)]
     lines += ["", f"Every decision: `spf2 artifacts alias {alias} --history --store {run.store}`."]
     return "\n".join(lines) + "\n"
 
@@ -125,7 +143,7 @@ def publish_decision_artifacts(run: RunSetting, decision: dict[str, object]) -> 
     create_markdown_artifact(decision_markdown(run, decision), key=key,
                              description=f"{run.report_dir}/decision.json")
     create_table_artifact(decision_rows(decision), key=f"{key}-decision",
-                          description=f"held-out CD of the models retraining {run.preset} compared")
+                          description=f"held-out CD and SPF2 AADE of the pipelines retraining {run.preset} compared")
 
 
 def on_dask(dask_address: str | None, pipeline: Callable[[str], T]) -> T:
@@ -167,10 +185,15 @@ def scaling(
     out_dir: str = DEFAULT_REPORTS,
     nproc: int = 1,
     dask_address: str | None = None,
+    seeds: int | None = None,
+    labelled_drives: int | None = None,
 ) -> dict[str, object]:
-    """Train on 2..n drives (SPFNet holds one of them out for validation), score on the fixed test drives."""
+    """For each training-set size in ``drives`` and each of ``seeds`` seeds (None: the config's): train SPFNet on
+    that many drives (it holds some out for validation), fine-tune the detector on its forecasts of the first
+    ``labelled_drives`` training drives (None: the smallest size), and score CD, EMD and SPF2's AADE / AFDE on
+    the fixed test drives."""
     run = resolve_setting(preset, config, store, raw_dir, out_dir, SCALING_SUFFIX)
-    study = on_dask(dask_address, lambda address: scaling_pipeline(run, drives, nproc, address))
+    study = on_dask(dask_address, lambda address: scaling_pipeline(run, drives, seeds, labelled_drives, nproc, address))
     publish_front_page("scaling", run, str(study["report"]))
     return study
 
@@ -186,14 +209,18 @@ def retrain(
     out_dir: str = DEFAULT_REPORTS,
     nproc: int = 1,
     dask_address: str | None = None,
+    labelled_drives: int | None = None,
 ) -> dict[str, object]:
-    """Ingest new drives, retrain, maybe promote (alias ``production-<preset>`` unless ``alias`` is given).
+    """Ingest new drives, retrain SPFNet, re-fine-tune the detector on its forecasts of the first
+    ``labelled_drives`` training drives (None: as many as the preset starts with), maybe promote the pipeline
+    (alias ``production-<preset>`` unless ``alias`` is given).
 
     ``add_drives`` > 0 simulates that many more drives first; a missing raw folder is simulated from
     the preset; an existing one (real drives) is only read.
     """
     run = resolve_setting(preset, config, store, raw_dir, out_dir, RETRAIN_SUFFIX)
-    decision = on_dask(dask_address, lambda address: retrain_pipeline(run, add_drives, alias, nproc, address))
+    decision = on_dask(dask_address,
+                       lambda address: retrain_pipeline(run, add_drives, alias, labelled_drives, nproc, address))
     publish_decision_artifacts(run, decision)
     return publish_decision(run, decision)
 

@@ -117,6 +117,8 @@ class ReproduceConfig(StageParams):
     """Learned detector (stages.detect.presets) trained on the training drives and fine-tuned on SPFNet
     forecasts of them: the headline rows (pretrained on real scans, fine-tuned on forecasts). None: the
     label-free clustering detector is the headline."""
+    detector_epochs: int | None = Field(None, ge=1)
+    """Training epochs of the learned detector (None: the detector preset's)."""
     finetune: FinetuneParams = FinetuneParams()
     """Fine-tuning of the learned detector on forecasts."""
     forecast_then_detect: tuple[str, ...] = ("identity", "gt-ego", "sceneflow")
@@ -164,8 +166,10 @@ class ReproduceConfig(StageParams):
         )
 
     def detector_params(self) -> TrainDetectorParams:
-        """The learned detector's training preset with the run's seed (call only with ``detector_preset`` set)."""
-        params = detector_preset(str(self.detector_preset))
+        """The learned detector's training preset with the run's epochs (when set) and seed (call only with
+        ``detector_preset`` set)."""
+        epochs = {"epochs": self.detector_epochs} if self.detector_epochs else {}
+        params = detector_preset(str(self.detector_preset), **epochs)
         return params.model_copy(update={"optim": params.optim.model_copy(update={"seed": params.optim.seed + self.seed})})
 
     def finetune_params(self) -> FinetuneParams:
@@ -292,14 +296,18 @@ class RunSetting(NamedTuple):
 
 
 def resolve_setting(
-    preset: str, config: ReproduceConfig | None, store: str, raw_dir: str | None, out_dir: str, suffix: str = ""
+    preset: str, config: ReproduceConfig | None, store: str, raw_dir: str | None, out_dir: str, suffix: str = "",
+    builds: bool = True,
 ) -> RunSetting:
     """The setting of a run: ``config`` or the preset's (an unknown preset is an InputError), ``raw_dir`` or
-    the store's folder of its drives, the report folder; sets the config's thread counts (before any Dask
-    worker or training process starts). Shared by the reproduce, scaling and retrain flows and their cached
-    reruns."""
+    the store's folder of its drives, the report folder. Shared by the reproduce, scaling and retrain flows and
+    their cached reruns.
+
+    When the run ``builds``, also sets the config's thread counts (before any Dask worker or training process
+    starts); a cached rerun (``builds=False``) computes nothing, so it skips them and the torch and numba
+    imports they need (about 3 s of a rerun's start)."""
     config = config or pick_preset(PRESETS, preset, "reproduce")
-    if config.threads is not None:
+    if builds and config.threads is not None:
         apply_threads(config.threads)
     raw = raw_dir or raw_drives_dir(store, config.simulate)
     return RunSetting(preset, config, store, raw, raw_dir is None, os.path.join(out_dir, preset + suffix))
@@ -439,7 +447,7 @@ def cached_run(
     ``cache_only`` (:func:`flows.tasks.cached_result`): no Prefect server, no Dask cluster, nothing
     built (the report files are exported again).
     """
-    run = resolve_setting(preset, config, store, raw_dir, out_dir)
+    run = resolve_setting(preset, config, store, raw_dir, out_dir, builds=False)
     summary = cached_result(lambda call: run_seeded(run, 1, None, call))
     return None if summary is None else publish_summary(run, summary)
 

@@ -1,12 +1,19 @@
-"""Retraining as unlabeled data grows: ingest what is new, retrain SPFNet, and promote the model
-(alias ``production-<preset>`` unless told otherwise) only when it beats the current one on the same
-held-out drives. Each decision, a refusal too, goes into the alias's history in the store
-(``spf2 artifacts alias production-<preset> --history``); ``decision.json`` in the report folder is
-the last run's.
+"""Retraining of the SPF2 pipeline as unlabeled data grows: ingest what is new, retrain SPFNet on every
+training drive, re-fine-tune the detector on the new model's forecasts of the labelled drives, score the
+candidate pipeline and the current one on the same held-out drives (CD and SPF2 AADE), and promote by
+:class:`stages.evaluate.promotion.PromotionRule`.
+
+The alias (``production-<preset>`` unless told otherwise) points at a pipeline artifact (stage
+``pipeline``: the SPFNet model and its detectors). Each decision, a refusal too, goes into the alias's
+history in the store (``spf2 artifacts alias production-<preset> --history``); ``decision.json`` in the
+report folder is the last run's. The labelled drives are the first training drives, as many as the preset
+starts with (``--labelled-drives``); drives that arrive later are unlabeled, so the pretrained detector
+stays as it is and the fine-tuned one changes exactly when SPFNet does (its inputs are the pretrained
+detector and the model's forecasts).
 
 Run it once (``spf2 retrain``) or on a schedule (``spf2 retrain --cron "0 3 * * *"`` serves the flow
-``flows.prefect_flows.retrain`` with Prefect). Ingest and training are cached by content: with no new
-drives a run does no work, and :func:`retrain_or_reuse` decides without Prefect or Dask.
+``flows.prefect_flows.retrain`` with Prefect). Every stage is cached by content: with no new drives a run
+does no work, and :func:`retrain_or_reuse` decides without Prefect or Dask.
 """
 
 from __future__ import annotations
@@ -17,53 +24,94 @@ from collections.abc import Callable
 from typing import Any
 
 from flows import DEFAULT_PRESET, DEFAULT_REPORTS, production_alias
+from flows.headline import LEARNED, detector_setup, pretrained_detector, spf2_trajectories, torch_threads
 from flows.reproduce import ReproduceConfig, RunSetting, resolve_setting
+from flows.spf2 import DetectorSetup
 from flows.tasks import (
     as_prefect_task,
     cached_result,
-    current_model_task,
+    current_pipeline_task,
     evaluate_scans_task,
+    evaluate_trajectories_task,
     forecast_task,
     ingest_task,
+    pipeline_task,
     promote_task,
     simulate_task,
     split_task,
+    subsets_task,
     train_task,
 )
 from stages.core.config import DEFAULT_STORE
+from stages.core.errors import InputError
+from stages.core.store import ArtifactStore
+from stages.evaluate.promotion import CANDIDATE, CLUSTERING, CURRENT, PipelineParams, pipeline_parts
 from stages.simulate.stage import drive_count
 
 SUFFIX = "-retrain"
 """A retraining's report folder is ``<out_dir>/<preset>-retrain``."""
 
 
+def labelled_count(config: ReproduceConfig, labelled: int | None) -> int:
+    """Labelled training drives: ``labelled``, or the preset's drives less its test drives. InputError naming
+    the option when below 1."""
+    count = config.simulate_params().drives - config.test_sequences if labelled is None else labelled
+    if count < 1:
+        raise InputError(f"--labelled-drives: expected at least 1 labelled training drive, got {count}")
+    return count
+
+
+def parts_of(store: str, pipeline: str) -> PipelineParams:
+    return pipeline_parts(ArtifactStore(store).get(pipeline))
+
+
+def setup_of(parts: PipelineParams) -> DetectorSetup:
+    """The detector set-up a pipeline records (SPF2's headline detectors)."""
+    label = CLUSTERING if parts.forecast_detector == CLUSTERING else LEARNED
+    return DetectorSetup(label, parts.real_detector, parts.forecast_detector, headline=True)
+
+
 def retrain_pipeline(
-    run: RunSetting, add_drives: int, alias: str | None, nproc: int, address: str | None,
+    run: RunSetting, add_drives: int, alias: str | None, labelled: int | None, nproc: int, address: str | None,
     call: Callable[..., Any] = as_prefect_task,
 ) -> dict[str, object]:
     """The stage calls of one retraining (``call(task, *args)`` runs each) -> the promotion decision of
-    ``alias`` (None: ``production-<preset>``)."""
+    ``alias`` (None: ``production-<preset>``), the first ``labelled`` training drives labelled (None: as many
+    as the preset starts with)."""
     config, store, raw, report_dir = run.config, run.store, run.raw, run.report_dir
     alias = alias or production_alias(run.preset)
+    count = labelled_count(config, labelled)
     sim = config.simulate_params()
     sim = sim.model_copy(update={"drives": drive_count(raw, sim.date, at_least=sim.drives, add=add_drives)})
     if add_drives or not os.path.isdir(raw):
         call(simulate_task, sim, raw, address)
     dataset = call(ingest_task, store, raw, config.range_map, address)
     train_set, test_set = call(split_task, store, dataset, config.test_sequences)
-    candidate = call(train_task, store, config.train_params(), train_set, nproc)
-    current = call(current_model_task, store, alias)
-    evals = {
-        model: call(
-            evaluate_scans_task, store, [call(forecast_task, store, model, test_set, address)],
-            config.scan_eval_params(os.path.join(report_dir, model), address),
-        )
-        for model in dict.fromkeys(m for m in (candidate, current) if m)
-    }
-    decision = call(
-        promote_task, store, alias, candidate, evals[candidate], current, evals.get(current), run.preset
-    )
-    return {"dataset": dataset, "test_dataset": test_set, **decision}
+    (labelled_set,), _ = call(subsets_task, store, dataset, config.test_sequences, (count,))
+    pretrained = pretrained_detector(config, store, labelled_set, nproc, call)
+
+    def pipeline_of(model: str) -> str:
+        setup = detector_setup(config, store, model, labelled_set, pretrained, nproc, address, call)
+        return call(pipeline_task, store, model, setup.real, setup.forecasts)
+
+    candidate = pipeline_of(call(train_task, store, config.train_params(), train_set, nproc, torch_threads(config)))
+    found = call(current_pipeline_task, store, alias)
+    current = None if found is None else pipeline_of(found[1]) if found[0] == "train" else found[1]
+    window = config.train_params().window
+    names = {candidate: CANDIDATE, **({current: CURRENT} if current and current != candidate else {})}
+    scans, trajectories = {}, {}
+    for pipeline, name in names.items():
+        parts = parts_of(store, pipeline)
+        forecasts = call(forecast_task, store, parts.spfnet, test_set, address)
+        scan_eval = config.scan_eval_params(os.path.join(report_dir, name), address)
+        scans[pipeline] = call(evaluate_scans_task, store, [forecasts], scan_eval)
+        trajectories[name] = spf2_trajectories(store, test_set, window, setup_of(parts), forecasts, address, call)
+    joint = call(evaluate_trajectories_task, store, trajectories, os.path.join(report_dir, "trajectories"))
+    decision = call(promote_task, store, alias, candidate, scans[candidate], current,
+                    scans[current] if current else None, joint, run.preset)
+    pipelines = {p: parts_of(store, p).model_dump() for p in names}
+    return {"dataset": dataset, "test_dataset": test_set, "labelled_dataset": labelled_set, **decision,
+            "pipelines": pipelines, "trajectory_report": joint}
 
 
 def retrain_or_reuse(
@@ -76,16 +124,18 @@ def retrain_or_reuse(
     out_dir: str = DEFAULT_REPORTS,
     nproc: int = 1,
     dask_address: str | None = None,
+    labelled_drives: int | None = None,
 ) -> dict[str, object]:
-    """The ``retrain`` flow (flows.prefect_flows), but when nothing needs to be built (no new drives, the model and its evaluations
-    cached) decide at once, without Prefect or Dask."""
-    run = resolve_setting(preset, config, store, raw_dir, out_dir, SUFFIX)
-    decision = cached_result(lambda call: retrain_pipeline(run, add_drives, alias, 1, None, call))
+    """The ``retrain`` flow (flows.prefect_flows), but when nothing needs to be built (no new drives, the
+    pipeline and its evaluations cached) decide at once, without Prefect or Dask."""
+    run = resolve_setting(preset, config, store, raw_dir, out_dir, SUFFIX, builds=False)
+    decision = cached_result(lambda call: retrain_pipeline(run, add_drives, alias, labelled_drives, 1, None, call))
     if decision is None:
         from flows.prefect_flows import retrain
 
         return retrain(preset=preset, config=config, store=store, raw_dir=raw_dir, add_drives=add_drives,
-                       alias=alias, out_dir=out_dir, nproc=nproc, dask_address=dask_address)
+                       alias=alias, out_dir=out_dir, nproc=nproc, dask_address=dask_address,
+                       labelled_drives=labelled_drives)
     return publish_decision(run, decision)
 
 

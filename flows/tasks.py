@@ -28,12 +28,19 @@ from stages.detect.stage import DetectParams, run_detect
 from stages.detect.train import run_finetune_detector, run_train_detector
 from stages.ego.stage import EgoParams, run_estimate_ego
 from stages.evaluate.detection_report import DetectionEvalParams, run_evaluate_detections
-from stages.evaluate.scaling_report import (
-    ScalingReportParams,
-    run_evaluate_scaling,
-    should_promote,
-    single_method_cd,
+from stages.evaluate.promotion import (
+    CANDIDATE,
+    CURRENT,
+    PROMOTION_RULE,
+    PipelineParams,
+    PipelineScores,
+    PromotionRule,
+    pipeline_parts,
+    pipeline_scores,
+    run_pipeline_record,
 )
+from stages.evaluate.promotion import STAGE as PIPELINE_STAGE
+from stages.evaluate.scaling_report import ScalingReportParams, run_evaluate_scaling
 from stages.evaluate.scan_report import ScanEvalParams, run_evaluate_scans
 from stages.evaluate.seeds_report import SeedsReportParams, run_evaluate_seeds
 from stages.evaluate.summary_report import SummaryParams, run_evaluate_summary
@@ -339,60 +346,75 @@ def seeds_report_task(store_uri: str, params: SeedsReportParams, runs: list[dict
     return report.version
 
 
-@runs_as(lambda a: f"sizes {a['drives']}", retried=True)
-def scaling_report_task(store_uri: str, drives: tuple[int, ...], evaluations: list[str], out_dir: str) -> str:
-    """CD/EMD over training drives; the report files are copied to ``out_dir``."""
-    report = run_evaluate_scaling(ArtifactStore(store_uri), ScalingReportParams(drives=drives), evaluations)
+@runs_as(lambda a: f"{a['params'].title}: sizes {a['params'].drives}, {len(a['params'].seeds)} seeds", retried=True)
+def scaling_report_task(store_uri: str, params: ScalingReportParams, subsets: list[str], identity: str,
+                        scans: list[list[str]], trajectories: list[str], out_dir: str) -> str:
+    """CD, EMD and SPF2's AADE / AFDE over training drives, mean ± std over seeds (the study's front page and
+    plot); the report files are copied to ``out_dir``."""
+    report = run_evaluate_scaling(ArtifactStore(store_uri), params, subsets, identity, scans, trajectories)
     report.export(out_dir)
     return report.version
 
 
-# promotion of a retrained model
+# promotion of a retrained pipeline
+
+
+@runs_as(lambda a: f"SPFNet {short(a['model'])}, detector {described(a['store_uri'], a['forecast_detector'])}")
+def pipeline_task(store_uri: str, model: str, real_detector: str, forecast_detector: str) -> str:
+    """The pipeline artifact of an SPFNet model and its detectors (what the retraining alias points at)."""
+    params = PipelineParams(spfnet=model, real_detector=real_detector, forecast_detector=forecast_detector)
+    return run_pipeline_record(ArtifactStore(store_uri), params).version
 
 
 @runs_as(lambda a: a['alias'])
-def current_model_task(store_uri: str, alias: str) -> str | None:
-    """The model version ``alias`` points at, or None before the first promotion."""
+def current_pipeline_task(store_uri: str, alias: str) -> tuple[str, str] | None:
+    """(stage, version) of what ``alias`` points at: a pipeline, or an SPFNet model (an alias moved by the
+    retraining of SPFNet alone, before pipelines); None before the first promotion. InputError for another stage."""
     store = ArtifactStore(store_uri)
     target = store.alias_target(alias)
-    return None if target is None else store.get(target).version
+    if target is None:
+        return None
+    artifact = store.get(target)
+    if artifact.stage not in (PIPELINE_STAGE, "train"):
+        raise InputError(f"alias {alias!r} points at {target}: neither a pipeline nor an SPFNet model")
+    return artifact.stage, artifact.version
 
 
 @runs_as(lambda a: f"{a['alias']}: candidate {short(a['candidate'])}", retried=True)
-def promote_task(store_uri: str, alias: str, candidate: str, candidate_eval: str, current: str | None,
-                 current_eval: str | None, preset: str) -> dict[str, object]:
-    """Move ``alias`` to ``candidate`` when there is no current model or the candidate's held-out CD is lower.
+def promote_task(store_uri: str, alias: str, candidate: str, candidate_scans: str, current: str | None,
+                 current_scans: str | None, trajectories: str, preset: str) -> dict[str, object]:
+    """Decide by :data:`stages.evaluate.promotion.PROMOTION_RULE` whether ``alias`` moves from the ``current``
+    pipeline to the ``candidate``: their held-out CDs (single-model scan evaluations) and SPF2 AADEs (methods
+    ``candidate`` and ``current`` of one trajectory evaluation).
 
-    The decision goes into the alias's history with both CDs, ``preset`` and the reason, a refusal too
-    (with the kept version); a candidate that is the current model decides nothing and is not recorded.
+    The decision goes into the alias's history with the metrics, ``preset`` and the reason, a refusal too
+    (with the kept version); a candidate that is the current pipeline decides nothing and is not recorded.
     """
     store = ArtifactStore(store_uri)
-    candidate_cd = single_method_cd(store.get(candidate_eval))
-    current_cd = single_method_cd(store.get(current_eval)) if current_eval else None
-    return promotion(store, alias, preset, candidate, candidate_cd, current, current_cd)
+    joint = store.get(trajectories)
+    scores = pipeline_scores(store.get(candidate_scans), joint, CANDIDATE)
+    current_scores = None
+    if current is not None and current_scans is not None:
+        current_scores = pipeline_scores(store.get(current_scans), joint, CANDIDATE if current == candidate else CURRENT)
+    return promotion(store, alias, preset, candidate, scores, current, current_scores)
 
 
-def promotion(store: ArtifactStore, alias: str, preset: str, candidate: str, candidate_cd: float,
-              current: str | None, current_cd: float | None) -> dict[str, object]:
-    """The promotion decision of ``promote_task`` on the two held-out CDs, carried out and recorded."""
-    promote = should_promote(candidate, candidate_cd, current, current_cd)
-    reason = promotion_reason(candidate, candidate_cd, current, current_cd, promote)
-    metrics = {"candidate_cd": candidate_cd, "current_cd": current_cd}
-    if promote:
+def promotion(store: ArtifactStore, alias: str, preset: str, candidate: str, scores: PipelineScores,
+              current: str | None, current_scores: PipelineScores | None,
+              rule: PromotionRule = PROMOTION_RULE) -> dict[str, object]:
+    """The decision of ``rule`` on the two pipelines' held-out scores, carried out and recorded in the alias's
+    history (reason: the rule's, and the candidate's parts)."""
+    verdict = rule.decide(candidate, scores, current, current_scores)
+    parts = pipeline_parts(store.get(candidate))
+    reason = (f"{verdict.reason}; candidate: SPFNet {parts.spfnet}, detector {parts.forecast_detector} "
+              f"(real scans: {parts.real_detector})")
+    values = {"candidate": scores.model_dump(),
+              "current": current_scores.model_dump() if current_scores else dict.fromkeys(PipelineScores.model_fields)}
+    metrics = {f"{who}_{metric}": values[who][metric] for metric in ("cd", "aade") for who in values}
+    if verdict.promote:
         store.set_alias(alias, candidate, reason, preset, metrics)
     elif candidate != current:
         store.keep_alias(alias, reason, preset, metrics)
-    return {"alias": alias, "candidate": candidate, "candidate_cd": candidate_cd, "current": current,
-            "current_cd": current_cd, "promoted": promote, "reason": reason, "production": store.get(alias).version}
-
-
-def promotion_reason(candidate: str, candidate_cd: float, current: str | None, current_cd: float | None,
-                     promoted: bool) -> str:
-    """Why retraining promoted ``candidate`` or kept ``current``, in words (what the alias's history records)."""
-    if current is None or current_cd is None:
-        return f"promoted {candidate}: no current model to compare with (held-out CD {candidate_cd:.4f})"
-    if candidate == current:
-        return f"kept {current}: the candidate is the current model"
-    verb, relation = ("promoted", "below") if promoted else ("refused", "not below")
-    return (f"{verb} {candidate}: held-out CD {candidate_cd:.4f} is {relation} {current_cd:.4f} of the current "
-            f"model {current}")
+    scored = {f"{who}_{metric}": value for who, by_metric in values.items() for metric, value in by_metric.items()}
+    return {"alias": alias, "candidate": candidate, "current": current, **scored, "promoted": verdict.promote,
+            "reason": reason, "rule": rule.model_dump(), "production": store.get(alias).version}

@@ -43,6 +43,11 @@ class Manifest(BaseModel):
     stage: str
     version: str
     code_version: str
+    """The code identity's version (stages.core.code_identity), or a fixed label of code outside the stages
+    (test fixtures); older manifests hold a hand-kept number."""
+    code_modules: dict[str, str] = {}
+    """{source file, e.g. ``stages/track/stage.py``: sha256 prefix of its normalised source} of every module
+    the code version is the hash of; empty for a fixed label and in manifests written before it existed."""
     params: dict[str, Any]
     inputs: list[str]
     extra_key: str | None = None
@@ -58,13 +63,24 @@ class Manifest(BaseModel):
     """HMAC-SHA256 of the manifest under a key kept outside the store, when the writer had one."""
 
 
+_ADDED_FIELDS = ("code_modules",)
+"""Fields added after manifests were first sealed and signed: left out of the seal and the HMAC while
+empty, so a manifest written before a field existed still verifies."""
+
+
 def _canonical(value: Any) -> bytes:
     return json.dumps(value, sort_keys=True, separators=(",", ":")).encode()
 
 
+def _sealed_fields(manifest: Manifest, exclude: set[str]) -> dict[str, Any]:
+    """The JSON form of the manifest's fields but ``exclude``, without the added fields that are empty."""
+    fields = manifest.model_dump(mode="json", exclude=exclude)
+    return {name: value for name, value in fields.items() if value or name not in _ADDED_FIELDS}
+
+
 def manifest_seal(manifest: Manifest) -> dict[str, str]:
     """{field: sha256 prefix of its canonical JSON} over every field but the seal and the signature."""
-    fields = manifest.model_dump(mode="json", exclude={"seal", "signature"})
+    fields = _sealed_fields(manifest, {"seal", "signature"})
     return {name: hashlib.sha256(_canonical(value)).hexdigest()[:16] for name, value in fields.items()}
 
 
@@ -75,7 +91,7 @@ def key_id(key: bytes) -> str:
 
 def manifest_hmac(manifest: Manifest, key: bytes) -> str:
     """HMAC-SHA256 (hex) under ``key`` of the canonical JSON of every field but the signature (seal included)."""
-    return hmac.new(key, _canonical(manifest.model_dump(mode="json", exclude={"signature"})), hashlib.sha256).hexdigest()
+    return hmac.new(key, _canonical(_sealed_fields(manifest, {"signature"})), hashlib.sha256).hexdigest()
 
 
 def sign_manifest(manifest: Manifest, key: bytes) -> Manifest:

@@ -295,5 +295,23 @@ class ScalingMeta(ArtifactMeta):
 
     STAGES: ClassVar[tuple[str, ...]] = ("evaluate-scaling",)
 
-    evaluations: dict[str, str]
-    """{training drives (as text): scan-evaluation artifact version}."""
+    scans: dict[str, dict[str, str]]
+    """{seed (as text): {training drives (as text): scan-evaluation artifact version of that model}}."""
+    trajectories: dict[str, str]
+    """{seed (as text): trajectory-evaluation artifact version (every size's SPF2 and the references)}."""
+    identity: str
+    """Scan-evaluation artifact version of the Identity baseline on the same test drives."""
+
+
+class PipelineMeta(ArtifactMeta):
+    """An SPF2 pipeline (stage ``pipeline``): the SPFNet model and the detectors built on it."""
+
+    STAGES: ClassVar[tuple[str, ...]] = ("pipeline",)
+
+    spfnet: str
+    """Version of the SPFNet model (``train``) artifact."""
+    real_detector: str
+    """Detector of the real past scans: a ``train-detector`` artifact version or ``clustering``."""
+    forecast_detector: str
+    """Detector of the forecast scans: a ``finetune-detector`` artifact version (fine-tuned on this model's
+    forecasts of the labelled drives) or ``clustering``."""

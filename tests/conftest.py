@@ -1,8 +1,15 @@
-"""Shared test fixtures: paths of the real fixture data and one Prefect harness per test session."""
+"""Shared test fixtures: paths of the real fixture data and one Prefect harness per test session.
+
+With ``SPF2_TEST_MEMORY=<file>`` every test appends one JSON line to the file: its name, the resident memory
+of the pytest process after it (MB) and the largest peak of any process the session has started so far
+(MB, ``getrusage`` of the children): what benchmarks/suite_memory.py ranks to find the tests that hold most.
+"""
 
 from __future__ import annotations
 
+import json
 import os
+import resource
 from pathlib import Path
 
 import numpy as np
@@ -34,3 +41,21 @@ def scans(tmp_path: Path) -> Path:
     points = np.c_[np.random.default_rng(0).uniform(-20, 20, (500, 3)), np.zeros(500)].astype(np.float32)
     points.tofile(folder / "000000.bin")
     return folder
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_runtest_logfinish(nodeid: str, location: tuple[str, int | None, str]) -> None:
+    """Append the test's memory record to ``SPF2_TEST_MEMORY`` when it is set."""
+    target = os.environ.get("SPF2_TEST_MEMORY")
+    if not target:
+        return
+    import psutil
+
+    record = {
+        "test": nodeid,
+        "rss_mb": round(psutil.Process().memory_info().rss / 2**20, 1),
+        "peak_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+        "children_peak_mb": round(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024, 1),
+    }
+    with open(target, "a") as f:
+        f.write(json.dumps(record) + "\n")

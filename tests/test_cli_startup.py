@@ -1,9 +1,7 @@
 """The CLI and the cached path of the flows import only what resolving versions needs (issue 25 item 3).
 
 Each check imports in a fresh interpreter and lists the heavy libraries it loaded; nothing is timed.
-torch is still imported by the cached path (the trajectory LSTM's config classes live beside the
-network in stages.trajectories.lstm, and the forecast stage reads the trained SPFNet before its cache
-check), so only the CLI is held to be free of it.
+An all-cached rerun itself is held to import none of them in tests/test_flows_reproduce.py.
 """
 
 from __future__ import annotations
@@ -14,7 +12,7 @@ import sys
 
 import pytest
 
-DEFERRED = ("open3d", "dask.distributed", "distributed", "prefect")
+DEFERRED = ("open3d", "dask.distributed", "distributed", "prefect", "torch")
 """Libraries that neither the CLI nor an all-cached rerun imports: only the code that builds does."""
 
 
@@ -34,5 +32,5 @@ def test_cli_imports_no_heavy_library() -> None:
     "import flows.tasks, flows.spf2",
     "from flows.scaling import scaling_or_reuse",
 ])
-def test_cached_path_defers_open3d_dask_and_prefect(code: str) -> None:
+def test_cached_path_defers_torch_open3d_dask_and_prefect(code: str) -> None:
     assert loaded(code, DEFERRED) == []

@@ -86,7 +86,7 @@ def test_clustering_detector_boxes_the_cars_of_simulated_scans():
         false += int((near & (iou_3d(all_cars, boxes).max(axis=0) < 0.1)).sum())
     best = np.array(best)
     assert best.size >= 6  # parked and moving cars in view
-    # most cars are boxed well (7 of 10 at IoU >= 0.5 on the traffic simulator of CODE_VERSION 2);
+    # most cars are boxed well (7 of 10 at IoU >= 0.5 on the traffic simulator once hand-versioned "2");
     # partly hidden moving ones (a rear seen end-on) at least overlap, as the false-car rule below counts it
     assert (best >= 0.5).mean() >= 0.6 and best.min() >= 0.1, best
     assert false <= 6  # at most two false cars per scan within 40 m (bushes and fences of the cluttered scenes: 5 in 3 scans)

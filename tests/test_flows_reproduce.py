@@ -97,6 +97,20 @@ def test_a_cached_rerun_needs_no_prefect_and_no_dask(run, monkeypatch, tmp_path)
     assert not fresh.exists() or ArtifactStore(str(fresh)).ls() == []
 
 
+def test_a_cached_rerun_imports_no_torch_dask_prefect_or_open3d(run, tmp_path):
+    """An all-cached rerun in a fresh process resolves every version and exports the reports without
+    importing the libraries only builds need (what keeps it to a few seconds; benchmarks/startup.py)."""
+    _, store_uri, _ = run
+    heavy = ["torch", "open3d", "distributed", "prefect"]
+    code = ("import json, sys; from flow_config import SMALL; from flows.reproduce import cached_run; "
+            "summary = cached_run(preset='small', config=SMALL, store=sys.argv[1], out_dir=sys.argv[2]); "
+            f"print(json.dumps([summary is not None, [n for n in {heavy!r} if n in sys.modules]]))")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "tests")])}
+    done = subprocess.run([sys.executable, "-c", code, store_uri, str(tmp_path)], env=env, cwd=ROOT,
+                          capture_output=True, text=True, timeout=600, check=True)
+    assert json.loads(done.stdout.strip().splitlines()[-1]) == [True, []]
+
+
 def test_fresh_processes_give_the_same_bytes_and_seeds_a_spread(run, prefect_harness, tmp_path):
     """The same setting run again in a fresh process (two seeds there) publishes every artifact of the first
     run with the same version and byte-identical files (but the front page, titled by its folder), and over

@@ -12,9 +12,8 @@ from schemas.rangemap_spec import RangeMapSpec
 from stages.core.errors import InputError
 from stages.core.store import ArtifactStore
 from stages.geometry.rangemap import get_preset
-from stages.spfnet.checkpoint import load_trained_model, model_payload
+from stages.spfnet.checkpoint import load_trained_model, publish_untrained
 from stages.spfnet.config import TrainParams
-from stages.spfnet.models import build_model
 from stages.spfnet.presets import get_preset as train_preset
 from stages.spfnet.stage import ScanForecastParams, run_forecast
 
@@ -26,15 +25,7 @@ def short_window(params: TrainParams) -> TrainParams:
 
 
 def make_model(store: ArtifactStore, params: TrainParams, spec: RangeMapSpec):
-    """A (randomly initialised) model artifact with the train stage's model.pt layout."""
-    torch.manual_seed(0)
-    model = build_model(params.model, (spec.height, spec.width))
-
-    def build(writer) -> None:
-        with writer.open("model.pt") as f:
-            torch.save(model_payload(model, params, spec), f)
-
-    return store.run_stage("train", f"test-{spec.name}", params, [], build)
+    return publish_untrained(store, params, spec, f"test-{spec.name}")
 
 
 @pytest.fixture(scope="module")

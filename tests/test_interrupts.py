@@ -24,6 +24,7 @@ from scan_world import make_dataset, make_sequence
 from spf2_cli import run_spf2, start_spf2
 
 from schemas.rangemap_spec import RangeMapSpec
+from stages.core.code_identity import code_identity
 from stages.core.store import ArtifactStore, compute_version
 from stages.core.threads import threads_key
 from stages.core.training.checkpoint import (
@@ -36,7 +37,7 @@ from stages.core.training.checkpoint import (
 )
 from stages.core.training.launch import exclusive_workdir
 from stages.spfnet.presets import get_preset
-from stages.spfnet.train import CODE_VERSION, STAGE
+from stages.spfnet.train import STAGE
 
 MICRO_SPEC = RangeMapSpec(name="micro-16x128", height=16, width=128, elev_min_deg=-25.0, elev_max_deg=3.0)
 BATCH = 2
@@ -68,7 +69,8 @@ def train_args(store: ArtifactStore, dataset: str, epochs: int, nproc: int) -> l
 def scratch_folder(store: ArtifactStore, dataset: str, epochs: int) -> str:
     """The work folder (checkpoints) of `train_args(..., epochs, ...)`."""
     params = get_preset("tiny", epochs=epochs, batch_size=BATCH)
-    return store.scratch_dir(STAGE, compute_version(STAGE, CODE_VERSION, params, [dataset], threads_key(1)))
+    code = code_identity("stages.spfnet.train")
+    return store.scratch_dir(STAGE, compute_version(STAGE, code, params, [dataset], threads_key(1)))
 
 
 def start_until_checkpoint(args: list[str], folder: str) -> tuple[subprocess.Popen[str], list[psutil.Process]]:

@@ -138,7 +138,9 @@ def test_served_retrain_runs_on_its_schedule_with_its_artifact_and_alias_history
     assert decision["promoted"] and decision["alias"] == "production-small" and decision["current"] is None
     (event,) = ArtifactStore(str(store)).alias_history("production-small")
     assert (event.version, event.moved, event.preset) == (decision["candidate"], True, "small")
-    assert event.metrics == {"candidate_cd": decision["candidate_cd"], "current_cd": None}
+    assert event.metrics == {"candidate_cd": decision["candidate_cd"], "current_cd": None,
+                             "candidate_aade": decision["candidate_aade"], "current_aade": None}
+    assert event.stage == "pipeline"
     assert event.reason == decision["reason"]
     assert page.type == "markdown"
     assert "# Retraining `small`: promoted the candidate" in page.data and decision["candidate"] in page.data

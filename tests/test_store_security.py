@@ -22,10 +22,10 @@ from stages.detect.model import model_payload as detector_payload
 from stages.detect.network import PillarDetectorNet
 from stages.detect.presets import get_preset as detector_preset
 from stages.geometry.rangemap import get_preset
-from stages.spfnet.checkpoint import load_trained_model, model_payload
-from stages.spfnet.models import build_model
+from stages.spfnet.checkpoint import load_trained_model, publish_untrained
 from stages.spfnet.presets import get_preset as train_preset
-from stages.trajectories.lstm import LSTMConfig, TrajectoryLSTM, save_model
+from stages.trajectories.lstm import TrajectoryLSTM, save_model
+from stages.trajectories.lstm_config import LSTMConfig
 from stages.trajectories.train import MODEL_FILE as FORECASTER_FILE
 from stages.trajectories.train import load_forecaster
 
@@ -46,14 +46,7 @@ def spfnet_model(store: ArtifactStore):
     """A randomly initialised SPFNet `train` artifact with the real `model.pt` layout."""
     params = train_preset("tiny")
     params = params.model_copy(update={"window": params.window.model_copy(update={"past": 3, "future": 2})})
-    torch.manual_seed(0)
-    model = build_model(params.model, (SPEC.height, SPEC.width))
-
-    def build(writer) -> None:
-        with writer.open("model.pt") as f:
-            torch.save(model_payload(model, params, SPEC), f)
-
-    return store.run_stage("train", "test-security", params, [], build)
+    return publish_untrained(store, params, SPEC, "test-security")
 
 
 @pytest.fixture()

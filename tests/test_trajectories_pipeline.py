@@ -14,7 +14,7 @@ from stages.evaluate.trajectory_metrics import evaluate_trajectories
 from stages.track import kitti
 from stages.track.stage import ORACLE_LABEL, TrackParams, run_track
 from stages.trajectories.forecasters import constant_velocity, fill_past
-from stages.trajectories.lstm import TrainConfig
+from stages.trajectories.lstm_config import TrainConfig
 from stages.trajectories.stage import TrajectoryForecastParams, detect_then_forecast_runs, run_forecast_tracks
 from stages.trajectories.train import TrainForecasterParams, run_train_trajectory_forecaster
 

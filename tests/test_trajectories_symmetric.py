@@ -6,6 +6,7 @@ import pytest
 from test_trajectories_pipeline import TRACK, ToyParams, make_detections, make_world
 
 from schemas.trajectories import PAST_TRACKS_FILE, past_tracks_table, trajectories_table
+from stages.core.code_identity import code_identity
 from stages.core.datasets import publish_dataset
 from stages.core.errors import InputError
 from stages.core.sequences import BoxSet
@@ -13,11 +14,10 @@ from stages.core.store import ArtifactStore, compute_version
 from stages.track.stage import run_track
 from stages.trajectories.examples import associate, past_tracks_arrays, track_examples
 from stages.trajectories.forecasters import fill_past
-from stages.trajectories.lstm import TrainConfig
+from stages.trajectories.lstm_config import TrainConfig
 from stages.trajectories.stage import TrajectoryForecastParams, run_forecast_tracks
 from stages.trajectories.train import (
     ASSOCIATION_FILE,
-    CODE_VERSION,
     STAGE,
     TrainForecasterParams,
     TrainOnTracksParams,
@@ -102,12 +102,13 @@ def test_track_examples_are_the_hand_computed_arrays():
     np.testing.assert_allclose(wide.future[1], [[28.0, 0.0], [29.0, 0.0]])
 
 
-def test_ground_truth_trained_versions_are_unchanged():
-    # recorded with the code before the tracks-trained forecaster was added
+def test_ground_truth_trained_params_hash_as_before():
+    # recorded before the tracks-trained forecaster was added, under the then hand-kept code version "1":
+    # the params of a GT-trained forecaster still enter its version as they did
     dataset = ["0123456789abcdef"]
-    assert compute_version(STAGE, CODE_VERSION, TrainForecasterParams(), dataset) == "7a63057ed9499281"
+    assert compute_version(STAGE, "1", TrainForecasterParams(), dataset) == "7a63057ed9499281"
     params = TrainForecasterParams(past=4, future=3, stochastic=True, train=TrainConfig(epochs=2, seed=1))
-    assert compute_version(STAGE, CODE_VERSION, params, dataset) == "c45362e67b58e17b"
+    assert compute_version(STAGE, "1", params, dataset) == "c45362e67b58e17b"
 
 
 @pytest.fixture(scope="module")
@@ -137,7 +138,8 @@ def test_model_trained_on_tracks_has_them_as_input_and_forecasts(noisy):
     forecasts = run_forecast_tracks(store, lstm, tracks.version, model.version)
     assert forecasts.meta["num_tracks"] == counts["num_tracks"]
     same_on_gt = TrainForecasterParams(**params.model_dump(exclude={"gate_m"}))
-    assert model.version != compute_version(STAGE, CODE_VERSION, same_on_gt, [dataset.version])
+    code = code_identity("stages.trajectories.train")
+    assert model.version != compute_version(STAGE, code, same_on_gt, [dataset.version])
     with pytest.raises(InputError, match="past=5"):
         run_train_trajectory_forecaster_on_tracks(
             store, params.model_copy(update={"past": 5}), tracks.version

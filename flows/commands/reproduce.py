@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 
 import typer
 
@@ -49,6 +50,11 @@ def register(app: typer.Typer) -> None:
     def scaling(
         preset: str | None = PRESET,
         drives: str = typer.Option("2,3", help="Comma-separated training-set sizes (drives)."),
+        seeds: int | None = typer.Option(
+            None, help="Training seeds per size (seed, seed + 1, ...; mean ± std over them); default: the preset's."),
+        labelled_drives: int | None = typer.Option(
+            None, help="Labelled training drives (the first ones, in every training set): the detector learns "
+                       "from them; default: the smallest size."),
         store: str = STORE,
         raw_dir: str = RAW_DIR,
         out: str = OUT,
@@ -57,20 +63,22 @@ def register(app: typer.Typer) -> None:
         config_file: ConfigFile = None,
         overrides: Overrides = None,
     ) -> None:
-        """Data-scaling study: CD/EMD on fixed test drives vs. training drives; prints the report folder last.
-        All cached: no Prefect, no Dask."""
+        """Data-scaling study: CD, EMD and SPF2's AADE / AFDE on fixed test drives vs. training drives, K seeds
+        per size; prints the table, then the report folder last. All cached: no Prefect, no Dask."""
         from flows.scaling import scaling_or_reuse
         from stages.core.errors import InputError
+        from stages.evaluate.scaling_report import FRONT_PAGE
 
         try:
             sizes = tuple(int(n) for n in drives.split(","))
         except ValueError:
             raise InputError(f"--drives: expected comma-separated drive counts such as 2,3, got {drives!r}") from None
         name, config = resolve("reproduce", preset, config_file, overrides, default=DEFAULT_PRESET)
-        summary = scaling_or_reuse(preset=name, drives=sizes, config=config, store=store, raw_dir=raw_dir, out_dir=out,
-                                   nproc=nproc, dask_address=dask_address)
-        typer.echo(json.dumps(summary, indent=2))
-        typer.echo(summary["report_dir"])
+        study = scaling_or_reuse(preset=name, drives=sizes, config=config, store=store, raw_dir=raw_dir, out_dir=out,
+                                 nproc=nproc, dask_address=dask_address, seeds=seeds, labelled_drives=labelled_drives)
+        with open(os.path.join(str(study["report_dir"]), FRONT_PAGE)) as page:
+            typer.echo(page.read())
+        typer.echo(study["report_dir"])
 
     @app.command("retrain")
     def retrain(
@@ -78,8 +86,11 @@ def register(app: typer.Typer) -> None:
         store: str = STORE,
         raw_dir: str = RAW_DIR,
         add_drives: int = typer.Option(0, help="Simulate this many new drives first (simulated data only)."),
-        alias: str = typer.Option(None, help="Alias moved to the new model when it is better; default: "
-                                             "production-<preset>."),
+        alias: str = typer.Option(None, help="Alias moved to the new pipeline when the promotion rule says so; "
+                                             "default: production-<preset>."),
+        labelled_drives: int | None = typer.Option(
+            None, help="Labelled training drives (the first ones): the detector learns from them, later drives are "
+                       "unlabeled; default: the preset's drives less its test drives."),
         out: str = OUT,
         cron: str = typer.Option(None, help="Serve the flow on this cron schedule instead of running once "
                                             "(needs a Prefect server: PREFECT_API_URL)."),
@@ -88,12 +99,14 @@ def register(app: typer.Typer) -> None:
         config_file: ConfigFile = None,
         overrides: Overrides = None,
     ) -> None:
-        """Ingest new drives, retrain SPFNet, promote it if it beats the current model; prints the decision."""
+        """Ingest new drives, retrain SPFNet, re-fine-tune the detector on its forecasts, promote the pipeline if
+        the rule (held-out CD and SPF2 AADE) says so; prints the decision."""
         from flows.retrain import retrain_or_reuse
 
         name, config = resolve("reproduce", preset, config_file, overrides, default=DEFAULT_PRESET)
         parameters = {"preset": name, "config": config, "store": store, "raw_dir": raw_dir, "add_drives": add_drives,
-                      "alias": alias, "out_dir": out, "nproc": nproc, "dask_address": dask_address}
+                      "alias": alias, "out_dir": out, "nproc": nproc, "dask_address": dask_address,
+                      "labelled_drives": labelled_drives}
         if cron:
             from flows.prefect_flows import serve_retrain
 

@@ -17,6 +17,7 @@ from schemas.meta import ForecastsMeta
 from schemas.rangemap_spec import RangeMapSpec
 from schemas.tables import frames_arrays
 from stages.baselines.methods import LABELS, Method, MethodConfig, forecast_scans
+from stages.core.code_identity import code_identity
 from stages.core.compute import DaskParams
 from stages.core.datasets import load_dataset
 from stages.core.shards import (
@@ -29,8 +30,6 @@ from stages.core.shards import (
 )
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
 from stages.geometry.rangemap import project, ring_indices
-
-CODE_VERSION = "1"
 
 
 class BaselineParams(DaskParams):
@@ -131,4 +130,4 @@ def run_baseline(store: ArtifactStore, params: BaselineParams, dataset_version: 
             )
         )
 
-    return store.run_stage("forecast", CODE_VERSION, params, [dataset.artifact.version], build)
+    return store.run_stage("forecast", code_identity(__name__), params, [dataset.artifact.version], build)

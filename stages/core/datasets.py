@@ -25,6 +25,7 @@ import schemas.tables  # noqa: F401  (registers the frames/points/boxes schemas 
 from schemas.meta import DatasetMeta, QuarantineRecord, SequenceMeta
 from schemas.rangemap_spec import RangeMapSpec
 from schemas.tables import repeated_strings, spec_of
+from stages.core.code_identity import CodeIdentity
 from stages.core.errors import InputError
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter, TableSink
 
@@ -134,7 +135,7 @@ class SequenceSink:
 
 def stream_sequence(
     store: ArtifactStore,
-    code_version: str,
+    code: CodeIdentity | str,
     params: BaseModel,
     name: str,
     write_sequence: Callable[[SequenceSink], pa.Table],
@@ -144,10 +145,11 @@ def stream_sequence(
     """Publish the sequence artifact of sequence ``name`` from tables written in chunks.
 
     ``write_sequence(sink)`` runs only on a cache miss: it appends the frames and points tables to
-    ``sink`` chunk by chunk (`SequenceSink.write`) and returns the boxes table. ``params`` and
-    ``extra_key`` (e.g. a hash of the raw files) determine the version. ``group_rows``: rows per
-    Parquet row group of the frames and points tables (tests of the streaming reader use small
-    groups). InputError when a table holds rows of another sequence; nothing is published then.
+    ``sink`` chunk by chunk (`SequenceSink.write`) and returns the boxes table. ``code`` (the calling
+    stage's code identity), ``params`` and ``extra_key`` (e.g. a hash of the raw files) determine the
+    version. ``group_rows``: rows per Parquet row group of the frames and points tables (tests of the
+    streaming reader use small groups). InputError when a table holds rows of another sequence; nothing
+    is published then.
     """
 
     def build(writer: ArtifactWriter) -> None:
@@ -163,12 +165,12 @@ def stream_sequence(
             SequenceMeta(sequence=name, num_frames=num_frames, num_points=num_points, num_boxes=boxes.num_rows)
         )
 
-    return store.run_stage(SEQUENCE_STAGE, code_version, params, [], build, extra_key=extra_key)
+    return store.run_stage(SEQUENCE_STAGE, code, params, [], build, extra_key=extra_key)
 
 
 def publish_sequence(
     store: ArtifactStore,
-    code_version: str,
+    code: CodeIdentity | str,
     params: BaseModel,
     name: str,
     make_tables: Callable[[], SequenceTables],
@@ -185,7 +187,7 @@ def publish_sequence(
         sink.write(tables.frames, tables.points)
         return tables.boxes
 
-    return stream_sequence(store, code_version, params, name, write_sequence, extra_key, group_rows)
+    return stream_sequence(store, code, params, name, write_sequence, extra_key, group_rows)
 
 
 def _sequence_spec(sequence: Artifact) -> RangeMapSpec:
@@ -196,14 +198,15 @@ def _sequence_spec(sequence: Artifact) -> RangeMapSpec:
 
 def publish_dataset(
     store: ArtifactStore,
-    code_version: str,
+    code: CodeIdentity | str,
     params: BaseModel,
     sequences: list[Artifact],
     quarantined: list[QuarantineRecord] | None = None,
 ) -> Artifact:
     """Publish the dataset artifact of ``sequences`` (ingest artifacts, in dataset order).
 
-    ``params`` (with the sequence versions as inputs) determine the version. ``quarantined``: the
+    ``code`` (the calling stage's code identity) and ``params`` (with the sequence versions as inputs)
+    determine the version. ``quarantined``: the
     source's sequences left out for bad input; None for a subset of another dataset (whose parent
     records them). Writes ``dataset.json`` ({"sequences": {name: version}, "quarantined":
     {name: reason}}, the latter only when given) and the DatasetMeta. InputError when the
@@ -234,4 +237,4 @@ def publish_dataset(
         writer.write_json("dataset.json", listing)
         writer.write_meta(meta)
 
-    return store.run_stage(STAGE, code_version, params, meta.sequences, build)
+    return store.run_stage(STAGE, code, params, meta.sequences, build)

@@ -17,13 +17,17 @@ Reading never creates anything: a store root that does not exist is an error for
 inputs, the seal over its fields) and against the folder (file list, sizes, hashes).
 
 ``version`` = short sha256 of (stage, code version, canonical params, sorted input versions, extra
-key). A second run with the same inputs is a cache hit that calls no build function.
+key). The code version is that of the stage module's code identity (stages.core.code_identity: a hash
+of the source it runs), so editing a stage's code gives new versions of it and of what depends on it. A
+second run with the same inputs is a cache hit that calls no build function; a miss logs its cause,
+relative to the closest earlier build of the stage (stages.core.staleness).
 """
 
 from __future__ import annotations
 
 import contextlib
 import contextvars
+import functools
 import hashlib
 import io
 import json
@@ -54,9 +58,11 @@ from schemas.manifest import (
     signature_problem,
 )
 from schemas.meta import ArtifactMeta
+from stages.core.code_identity import CodeIdentity
 from stages.core.config import DEFAULT_STORE
 from stages.core.errors import ArtifactError, InputError
 from stages.core.signing import SIGNING_KEY_ENV, signing_key
+from stages.core.staleness import RunKey, miss_cause
 
 log = logging.getLogger(__name__)
 
@@ -82,10 +88,18 @@ _LOCK_SUFFIX = ".lock"
 
 
 def compute_version(
-    stage: str, code_version: str, params: BaseModel, inputs: list[str], extra_key: str | None = None
+    stage: str, code: CodeIdentity | str, params: BaseModel, inputs: list[str], extra_key: str | None = None
 ) -> str:
-    """Return the content-addressed version of a stage run (16 hex characters)."""
-    return version_of(stage, code_version, canonical_params(params), inputs, extra_key)
+    """Return the content-addressed version of a stage run (16 hex characters).
+
+    ``code``: the stage module's ``code_identity(__name__)``; a plain string is a fixed label for code
+    outside the stages (test fixtures, benchmarks)."""
+    return version_of(stage, as_identity(code).version, canonical_params(params), inputs, extra_key)
+
+
+def as_identity(code: CodeIdentity | str) -> CodeIdentity:
+    """``code`` itself, or the fixed label ``code`` as a CodeIdentity that names no modules."""
+    return code if isinstance(code, CodeIdentity) else CodeIdentity(code)
 
 
 def version_of(
@@ -115,6 +129,23 @@ def _sha256_of(fs: fsspec.AbstractFileSystem, path: str) -> tuple[str, int]:
 
 
 _CACHE_ONLY: contextvars.ContextVar[bool] = contextvars.ContextVar("spf2_cache_only", default=False)
+
+
+def _parse_manifest(manifest_path: str, blob: bytes) -> Manifest:
+    """The manifest in ``blob``; ArtifactError naming ``manifest_path`` when it does not validate."""
+    try:
+        return Manifest.model_validate_json(blob)
+    except ValidationError as exc:
+        raise ArtifactError(f"{manifest_path}: unreadable manifest ({_first_problem(exc)})") from None
+
+
+@functools.lru_cache(maxsize=4096)
+def _local_manifest(manifest_path: str, mtime_ns: int, size: int) -> Manifest:
+    """The manifest of a local artifact, parsed once per process while its file keeps its modification
+    time and size (a published manifest never changes; a rewritten one is read again). Manifests are
+    frozen, so every Artifact can share one."""
+    with open(manifest_path, "rb") as f:
+        return _parse_manifest(manifest_path, f.read())
 
 
 class CacheMiss(ArtifactError):
@@ -351,7 +382,9 @@ class Artifact:
         if not manifest.seal:
             found.append("manifest has no seal (written by an older spf2); rebuild the artifact")
         else:
-            edited = sorted(k for k, v in manifest_seal(manifest).items() if manifest.seal.get(k) != v)
+            sealed = manifest_seal(manifest)  # a field added or removed since counts as edited too
+            edited = sorted(k for k in sealed.keys() | manifest.seal.keys()
+                            if manifest.seal.get(k) != sealed.get(k))
             if edited:
                 found.append(f"manifest fields {edited} were edited after the artifact was written")
         if self._key is not None and (problem := signature_problem(manifest, self._key)):
@@ -536,22 +569,23 @@ class ArtifactStore:
 
     def _require_root(self) -> None:
         """ArtifactError when the store root does not exist (reads never create it)."""
-        if not self.fs.exists(self.root):
+        if not (os.path.isdir(self.root) if self.is_local else self.fs.exists(self.root)):
             raise ArtifactError(f"no artifact store at {self.uri} (the folder does not exist)")
 
     def _load(self, stage: str, version: str) -> Artifact | None:
         """The published artifact, None when unpublished; ArtifactError naming an unreadable manifest."""
         path = self._dir(stage, version)
         manifest_path = f"{path}/{MANIFEST}"
+        if self.is_local:
+            try:
+                stat = os.stat(manifest_path)
+            except (FileNotFoundError, NotADirectoryError):
+                return None
+            return Artifact(self.fs, path, _local_manifest(manifest_path, stat.st_mtime_ns, stat.st_size), self.key)
         if not self.fs.exists(manifest_path):
             return None
         with self.fs.open(manifest_path, "rb") as f:
-            blob = f.read()
-        try:
-            manifest = Manifest.model_validate_json(blob)
-        except ValidationError as exc:
-            raise ArtifactError(f"{manifest_path}: unreadable manifest ({_first_problem(exc)})") from None
-        return Artifact(self.fs, path, manifest, self.key)
+            return Artifact(self.fs, path, _parse_manifest(manifest_path, f.read()), self.key)
 
     def exists(self, stage: str, version: str) -> bool:
         return self.fs.exists(f"{self._dir(stage, version)}/{MANIFEST}")
@@ -559,7 +593,7 @@ class ArtifactStore:
     def run_stage(
         self,
         stage: str,
-        code_version: str,
+        code: CodeIdentity | str,
         params: BaseModel,
         inputs: list[str],
         build: Callable[[ArtifactWriter], None],
@@ -567,24 +601,36 @@ class ArtifactStore:
     ) -> Artifact:
         """Return the artifact of this stage run, building it only on a cache miss.
 
-        ``build`` receives an :class:`ArtifactWriter`; when it returns, file hashes and the manifest
-        are written and the artifact is published atomically. If ``build`` raises, nothing is
-        published and the temporary folder is removed.
+        ``code``: the stage module's ``code_identity(__name__)`` (a plain string: a fixed label, see
+        :func:`compute_version`). ``build`` receives an :class:`ArtifactWriter`; when it returns, file
+        hashes and the manifest are written and the artifact is published atomically. If ``build``
+        raises, nothing is published and the temporary folder is removed. A build is logged in one
+        line with its cause (stages.core.staleness).
         """
         if not STAGE_NAME.fullmatch(stage):
             raise ValueError(f"stage name {stage!r} is not lowercase words joined by hyphens")
         for version in inputs:
             self.get(version)
-        version = compute_version(stage, code_version, params, inputs, extra_key)
+        code = as_identity(code)
+        version = compute_version(stage, code, params, inputs, extra_key)
         existing = self._load(stage, version)
         if existing is not None:
             log.info("cache hit: %s/%s", stage, version)
             return existing
         check_may_build(f"{stage}/{version}")
+        if log.isEnabledFor(logging.INFO):
+            key = RunKey(code.version, code.modules, canonical_params(params), tuple(sorted(inputs)), extra_key)
+            log.info("%s: building %s, %s", stage, version, miss_cause(key, self._manifests(stage)))
         self._sweep(stage, version)
         work = self._work_path(stage, version)
         with self._build_lock(work):
-            return self._build(stage, code_version, params, inputs, build, extra_key, version, work)
+            return self._build(stage, code, params, inputs, build, extra_key, version, work)
+
+    def _manifests(self, stage: str) -> list[Manifest]:
+        """The manifests of the readable published artifacts of ``stage`` ([] when it has none)."""
+        if not self.fs.exists(f"{self.root}/{stage}"):
+            return []
+        return [artifact.manifest for artifact in self.ls(stage)]
 
     @contextlib.contextmanager
     def _build_lock(self, work: str) -> Iterator[None]:
@@ -604,7 +650,7 @@ class ArtifactStore:
     def _build(
         self,
         stage: str,
-        code_version: str,
+        code: CodeIdentity,
         params: BaseModel,
         inputs: list[str],
         build: Callable[[ArtifactWriter], None],
@@ -620,7 +666,8 @@ class ArtifactStore:
             manifest = build_manifest(
                 stage=stage,
                 version=version,
-                code_version=code_version,
+                code_version=code.version,
+                code_modules=dict(code.modules),
                 params=canonical_params(params),
                 inputs=sorted(inputs),
                 extra_key=extra_key,
@@ -692,6 +739,10 @@ class ArtifactStore:
                 os.remove(work + _LOCK_SUFFIX)
 
     def _stages(self) -> list[str]:
+        if self.is_local:
+            if not os.path.isdir(self.root):
+                return []
+            return sorted(e.name for e in os.scandir(self.root) if e.is_dir() and not e.name.startswith(("_", ".")))
         if not self.fs.exists(self.root):
             return []
         names = [p.rstrip("/").rsplit("/", 1)[-1] for p in self.fs.ls(self.root, detail=False)]

@@ -13,8 +13,6 @@ import io
 import pickle
 from typing import Any
 
-import torch
-
 from stages.core.errors import ArtifactError
 from stages.core.store import Artifact
 
@@ -25,6 +23,8 @@ def load_weights(artifact: Artifact, name: str) -> dict[str, Any]:
     ArtifactError naming the file when it does not match its manifest, or holds anything but tensors
     and plain values (nothing in it is run).
     """
+    import torch
+
     data = artifact.read_bytes(name)
     source = f"{artifact.path}/{name}"
     try:

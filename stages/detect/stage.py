@@ -29,6 +29,7 @@ from schemas.detections import DETECTIONS_FILE, DETECTIONS_SCHEMA, detections_ta
 from schemas.forecasts import forecasts_arrays, shard_names
 from schemas.meta import DetectionsMeta, DetectorModelMeta, ForecastsMeta
 from schemas.tables import spec_of
+from stages.core.code_identity import code_identity
 from stages.core.compute import DaskParams, each_result, torch_device
 from stages.core.datasets import load_dataset
 from stages.core.errors import InputError
@@ -42,7 +43,6 @@ from stages.geometry.rangemap import unproject
 if TYPE_CHECKING:
     from dask.distributed import Client
 
-CODE_VERSION = "1"
 STAGE = "detections"
 
 
@@ -245,4 +245,4 @@ def run_detect(store: ArtifactStore, params: DetectParams, detector: str, scans_
             forecasts=scans.version if kind == "forecast" else None, model=ref.model_version, rows=table.num_rows,
         ))
 
-    return store.run_stage(STAGE, CODE_VERSION, params, inputs, build, extra_key=ref.config_json)
+    return store.run_stage(STAGE, code_identity(__name__), params, inputs, build, extra_key=ref.config_json)

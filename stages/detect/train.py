@@ -22,6 +22,7 @@ import os
 import shutil
 
 from schemas.meta import DetectorModelMeta, ForecastsMeta
+from stages.core.code_identity import code_identity
 from stages.core.config import StageParams
 from stages.core.datasets import load_dataset
 from stages.core.errors import InputError
@@ -39,7 +40,6 @@ from stages.detect.config import FinetuneParams, TrainDetectorParams, TrainingJo
 from stages.detect.data import require_boxes
 from stages.detect.model import DETECTOR_STAGES
 
-CODE_VERSION = "1"
 DETECTOR_NAME = "CenterPoint-pillars"
 METRIC_KEYS = ("val_loss", "val_heatmap", "val_regression", "train_scans", "val_scans", "steps")
 TRAIN_STAGE, FINETUNE_STAGE = DETECTOR_STAGES
@@ -88,7 +88,7 @@ def _run(store: ArtifactStore, stage: str, job: TrainingJob, key_params: StagePa
     """Build (or reuse) the artifact of one training job (a torch thread count given is part of its version)."""
     check_processes(nproc, node, job.params.optim.batch_size, store.uri)
     if node.node_rank > 0:
-        version = compute_version(stage, CODE_VERSION, key_params, inputs, threads_key(threads))
+        version = compute_version(stage, code_identity(__name__), key_params, inputs, threads_key(threads))
         return follow_node0(store, stage, version, node.node_rank,
                             lambda workdir: _launch(store, job, workdir, nproc, node, threads))
 
@@ -99,7 +99,7 @@ def _run(store: ArtifactStore, stage: str, job: TrainingJob, key_params: StagePa
         _launch(store, job, workdir, nproc, node, threads)
         _publish(writer, os.path.join(workdir, RESULT_DIR), job)
 
-    artifact = store.run_stage(stage, CODE_VERSION, key_params, inputs, build, extra_key=threads_key(threads))
+    artifact = store.run_stage(stage, code_identity(__name__), key_params, inputs, build, extra_key=threads_key(threads))
     shutil.rmtree(store.scratch_dir(stage, artifact.version), ignore_errors=True)
     return artifact
 

@@ -21,6 +21,7 @@ from schemas.forecasts import forecasts_arrays, shard_names
 from schemas.meta import EgoMeta, ForecastsMeta
 from schemas.rangemap_spec import RangeMapSpec
 from schemas.tables import frames_arrays
+from stages.core.code_identity import code_identity
 from stages.core.compute import DaskParams, each_result
 from stages.core.datasets import load_dataset
 from stages.core.errors import InputError
@@ -36,7 +37,6 @@ from stages.geometry.ego import estimate_motions, observed_step
 from stages.geometry.rangemap import unproject
 from stages.geometry.registration import RegistrationConfig
 
-CODE_VERSION = "1"
 STAGE = "ego"
 OBSERVED = "observed"
 
@@ -130,4 +130,4 @@ def run_estimate_ego(
             )
         )
 
-    return store.run_stage(STAGE, CODE_VERSION, params, inputs, build)
+    return store.run_stage(STAGE, code_identity(__name__), params, inputs, build)

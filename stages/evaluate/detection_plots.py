@@ -2,14 +2,9 @@
 
 from __future__ import annotations
 
-import io
-
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 
+from stages.core.plots import png_bytes, pyplot
 from stages.geometry.boxes import bev_corners, check_boxes
 
 CLASS_COLOURS = {"Car": "tab:red", "Pedestrian": "tab:blue", "Cyclist": "tab:orange"}
@@ -24,6 +19,7 @@ def detections_bev_png(
     class colour with the score and a heading tick, true boxes (M, 7) dashed green; metres, sensor frame."""
     xyz = np.asarray(points)[:, :3]
     inside = (xyz[:, 0] >= x_range[0]) & (xyz[:, 0] < x_range[1]) & (xyz[:, 1] >= y_range[0]) & (xyz[:, 1] < y_range[1])
+    plt = pyplot()
     figure, axis = plt.subplots(figsize=(8, 8 * (y_range[1] - y_range[0]) / (x_range[1] - x_range[0]) + 0.5))
     axis.scatter(xyz[inside, 0], xyz[inside, 1], c=xyz[inside, 2], s=0.15, cmap="Greys", vmin=-2.5, vmax=1.5,
                  linewidths=0)
@@ -49,7 +45,4 @@ def detections_bev_png(
     axis.set_xlabel("x (m, forward)", fontsize=8)
     axis.set_ylabel("y (m, left)", fontsize=8)
     axis.set_title(title, fontsize=9)
-    buffer = io.BytesIO()
-    figure.savefig(buffer, format="png", dpi=110, bbox_inches="tight")
-    plt.close(figure)
-    return buffer.getvalue()
+    return png_bytes(figure, dpi=110)

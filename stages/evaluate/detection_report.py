@@ -12,13 +12,13 @@ import json
 
 from pydantic import Field
 
+from stages.core.code_identity import code_identity
 from stages.core.config import StageParams
 from stages.core.errors import InputError
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
 from stages.evaluate.detection_metrics import EvalArea
 from stages.evaluate.detections import ap_table
 
-CODE_VERSION = "1"
 STAGE = "evaluate-detections"
 REPORT_FILE = "detection_ap.json"
 TABLE_FILE = "detection_ap.md"
@@ -72,4 +72,4 @@ def run_evaluate_detections(
         writer.write_bytes(TABLE_FILE, ap_markdown(rows, params).encode())
 
     key = json.dumps(sorted(detections.items()))
-    return store.run_stage(STAGE, CODE_VERSION, params, list(detections.values()), build, extra_key=key)
+    return store.run_stage(STAGE, code_identity(__name__), params, list(detections.values()), build, extra_key=key)

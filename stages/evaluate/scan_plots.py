@@ -5,23 +5,22 @@ Functions take arrays and return PNG bytes; nothing here reads or writes files.
 
 from __future__ import annotations
 
-import io
+from typing import TYPE_CHECKING
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 
+from stages.core.plots import png_bytes, pyplot
 
-def _png(figure: plt.Figure) -> bytes:
-    buffer = io.BytesIO()
-    figure.savefig(buffer, format="png", dpi=90, bbox_inches="tight")
-    plt.close(figure)
-    return buffer.getvalue()
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
 
 
-def _bev(axis: plt.Axes, cloud: np.ndarray, title: str, extent: float) -> None:
+def _png(figure: Figure) -> bytes:
+    return png_bytes(figure, dpi=90)
+
+
+def _bev(axis: Axes, cloud: np.ndarray, title: str, extent: float) -> None:
     """Scatter x/y (m) of a (K,3) cloud, coloured by height (-3 m to +3 m relative to the sensor)."""
     inside = (np.abs(cloud[:, 0]) < extent) & (np.abs(cloud[:, 1]) < extent)
     axis.scatter(cloud[inside, 0], cloud[inside, 1], c=cloud[inside, 2], s=0.2, cmap="viridis", linewidths=0,
@@ -41,7 +40,7 @@ def bev_figure(
     past (K,3) in its own sensor frame; predictions {method: (P,3)} and true (T,3) in the forecast frame.
     """
     rows = max(1, len(predictions))
-    figure, axes = plt.subplots(rows, 3, figsize=(9, 3 * rows), squeeze=False)
+    figure, axes = pyplot().subplots(rows, 3, figsize=(9, 3 * rows), squeeze=False)
     for row, (method, cloud) in enumerate(predictions.items()):
         _bev(axes[row, 0], past, "past (last observed)", extent)
         _bev(axes[row, 1], cloud, f"{method}: predicted", extent)
@@ -59,7 +58,7 @@ def range_figure(
     """
     panels = {"true": true, **predictions}
     max_range = float(true.max()) if max_range is None and true.max() > 0 else (max_range or 1.0)
-    figure, axes = plt.subplots(len(panels), 1, figsize=(10, 1.2 * len(panels) + 0.6), squeeze=False)
+    figure, axes = pyplot().subplots(len(panels), 1, figsize=(10, 1.2 * len(panels) + 0.6), squeeze=False)
     for axis, (name, image) in zip(axes[:, 0], panels.items(), strict=True):
         shown = np.ma.masked_where(image <= 0, image)
         axis.imshow(shown, cmap="turbo", vmin=0.0, vmax=max_range, aspect="auto", interpolation="nearest")
@@ -72,7 +71,7 @@ def range_figure(
 
 def horizon_figure(records: list[dict], metric: str, unit: str) -> bytes:
     """Metric per forecast step (seconds on x), one line per (method, forecast) step record group."""
-    figure, axis = plt.subplots(figsize=(6, 4))
+    figure, axis = pyplot().subplots(figsize=(6, 4))
     groups: dict[tuple[str, str], list[dict]] = {}
     for record in records:
         groups.setdefault((record["method"], record["forecast"]), []).append(record)

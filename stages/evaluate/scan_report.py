@@ -20,6 +20,7 @@ import schemas.forecasts  # noqa: F401  (registers the forecasts schema for read
 from schemas.forecasts import forecasts_arrays, shard_names
 from schemas.meta import ForecastsMeta, ScanEvaluationMeta
 from schemas.tables import frames_arrays
+from stages.core.code_identity import code_identity
 from stages.core.compute import DaskParams, each_result
 from stages.core.datasets import DatasetView, load_dataset
 from stages.core.errors import InputError
@@ -38,7 +39,6 @@ from stages.evaluate.table1 import (
 from stages.geometry.emd import EMD_POINTS
 from stages.geometry.rangemap import unproject
 
-CODE_VERSION = "1"
 STAGE = "evaluate-scans"
 
 
@@ -215,7 +215,7 @@ def run_evaluate_scans(store: ArtifactStore, params: ScanEvalParams, forecast_ve
             ScanEvaluationMeta(truth=params.truth, methods=sorted(frames["method"].unique()), frames=len(frames))
         )
 
-    artifact = store.run_stage(STAGE, CODE_VERSION, params, [fi.artifact.version for fi in inputs], build)
+    artifact = store.run_stage(STAGE, code_identity(__name__), params, [fi.artifact.version for fi in inputs], build)
     if params.out_dir:
         artifact.export(params.out_dir)
     return artifact

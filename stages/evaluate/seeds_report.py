@@ -16,6 +16,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 from pydantic import Field
 
+from stages.core.code_identity import code_identity
 from stages.core.config import StageParams
 from stages.core.errors import InputError
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
@@ -25,7 +26,6 @@ from stages.evaluate.table3 import TrajectoryMethod
 from stages.evaluate.tracking_report import REPORT_FILE as TRACKING_REPORT
 from stages.evaluate.trajectory_report import REPORT_FILE as TRAJECTORY_REPORT
 
-CODE_VERSION = "1"
 STAGE = "evaluate-seeds"
 SETTINGS_FILE = "settings.json"
 EVALUATIONS = ("scans", "trajectories", "detection", "tracking")
@@ -225,4 +225,4 @@ def run_evaluate_seeds(store: ArtifactStore, params: SeedsReportParams, runs: li
         writer.write_bytes("README.md", seeds_markdown(params, arts).encode())
 
     inputs = sorted({art.version for run in arts for art in run.values()})
-    return store.run_stage(STAGE, CODE_VERSION, params, inputs, build)
+    return store.run_stage(STAGE, code_identity(__name__), params, inputs, build)

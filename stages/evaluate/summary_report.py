@@ -17,13 +17,13 @@ import io
 from pydantic import Field
 
 from schemas.meta import ModelMeta, ScanEvaluationMeta
+from stages.core.code_identity import code_identity
 from stages.core.config import StageParams
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
 from stages.evaluate.table3 import TrajectoryMethod, table3_markdown, verdict
 from stages.evaluate.tracking_report import TABLE_FILE as TRACKING_TABLE
 from stages.evaluate.trajectory_report import PLOT_FILE, REPORT_FILE
 
-CODE_VERSION = "3"  # 3: Table 3 rows per (detector, method)
 STAGE = "evaluate-summary"
 TRUTH_NAMES = {"points": "the raw scans (points table)", "rangemap": "range-map reconstructions of the true scans"}
 
@@ -182,4 +182,4 @@ def run_evaluate_summary(
             writer.write_bytes(curve_file(model), model.read_bytes("curve.png"))
         writer.write_bytes("README.md", summary_markdown(params, scans, trajectories, tracking, models, detection).encode())
 
-    return store.run_stage(STAGE, CODE_VERSION, params, inputs, build)
+    return store.run_stage(STAGE, code_identity(__name__), params, inputs, build)

@@ -16,6 +16,7 @@ from pydantic import Field
 
 from schemas.meta import TrackingEvaluationMeta
 from schemas.trajectories import SEQUENCE_TRACKS_FILE
+from stages.core.code_identity import code_identity
 from stages.core.config import StageParams
 from stages.core.errors import InputError
 from stages.core.sequences import BoxSet, boxes_from_table, empty_boxes
@@ -25,7 +26,6 @@ from stages.evaluate.detections import TruthSequence, load_truth
 from stages.evaluate.tracking_metrics import MIN_IOU, NUM_RECALLS, FrameBoxes, evaluate_tracking
 from stages.geometry.boxes import iou_3d
 
-CODE_VERSION = "2"
 STAGE = "evaluate-tracking"
 REPORT_FILE = "tracking_metrics.json"
 TABLE_FILE = "tracking.md"
@@ -134,4 +134,4 @@ def run_evaluate_tracking(
         writer.write_meta(TrackingEvaluationMeta(methods=tracks))
 
     key = json.dumps(sorted(tracks.items()))
-    return store.run_stage(STAGE, CODE_VERSION, params, [dataset_version, *tracks.values()], build, extra_key=key)
+    return store.run_stage(STAGE, code_identity(__name__), params, [dataset_version, *tracks.values()], build, extra_key=key)

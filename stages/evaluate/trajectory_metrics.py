@@ -21,7 +21,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import pyarrow as pa
-from scipy.optimize import linear_sum_assignment
 
 from schemas.trajectories import num_steps_of
 from stages.core.errors import InputError
@@ -246,6 +245,8 @@ def match_sample(ade: np.ndarray, max_ade: float) -> tuple[np.ndarray, np.ndarra
     if ade.size == 0:
         empty = np.zeros(0, dtype=np.int64)
         return empty, empty
+    from scipy.optimize import linear_sum_assignment
+
     feasible = ade <= max_ade
     cost = np.where(feasible, ade, INFEASIBLE_COST)
     rows, cols = linear_sum_assignment(cost)

@@ -16,11 +16,11 @@ from pydantic import BaseModel, ConfigDict, Field
 from schemas.manifest import FileEntry
 from schemas.meta import TrajectoryEvaluationMeta
 from schemas.trajectories import FUTURE_TRACKS_FILE, GROUND_TRUTH_FILE, PAST_TRACKS_FILE, PREDICTIONS_FILE
+from stages.core.code_identity import code_identity
 from stages.core.errors import InputError
 from stages.core.store import Artifact, ArtifactStore
 from stages.evaluate.trajectory_metrics import evaluate_trajectories
 
-CODE_VERSION = "2"
 STAGE = "evaluate-trajectories"
 REPORT_FILE = "trajectory_metrics.json"
 PLOT_FILE = "ade_over_recall.png"
@@ -185,4 +185,4 @@ def run_evaluate_trajectories(
     # method names are part of the result, so they go into the version key
     key = json.dumps(sorted(pred_versions.items()))
     inputs = [gt_art.version, *pred_versions.values()]
-    return store.run_stage(STAGE, CODE_VERSION, params, inputs, build, extra_key=key)
+    return store.run_stage(STAGE, code_identity(__name__), params, inputs, build, extra_key=key)

@@ -18,12 +18,12 @@ from pydantic import Field
 
 from schemas.detections import DETECTIONS_FILE, DETECTIONS_SCHEMA, detections_table
 from schemas.meta import DetectionsMeta
+from stages.core.code_identity import code_identity
 from stages.core.config import StageParams
 from stages.core.errors import InputError
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
 from stages.exchange.scans import ScanManifest, scan_source
 
-CODE_VERSION = "1"
 STAGE = "detections"
 SORT_ORDER = [("sequence", "ascending"), ("origin_frame", "ascending"), ("step", "ascending"),
               ("frame", "ascending"), ("score", "descending")]
@@ -83,4 +83,4 @@ def run_import_detections(store: ArtifactStore, params: ImportDetectionsParams, 
             forecasts=source.artifact.version if forecast else None, model=None, rows=table.num_rows,
         ))
 
-    return store.run_stage(STAGE, CODE_VERSION, params, [source.artifact.version], build, extra_key=source_key)
+    return store.run_stage(STAGE, code_identity(__name__), params, [source.artifact.version], build, extra_key=source_key)

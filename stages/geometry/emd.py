@@ -11,8 +11,6 @@ distance in metres. A cloud moved rigidly by a translation ``d`` therefore has a
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
-from scipy.spatial.distance import cdist
 
 EMD_POINTS = 2048
 
@@ -30,6 +28,9 @@ def emd_exact(a: np.ndarray, b: np.ndarray) -> float:
         raise ValueError(f"exact EMD needs clouds of equal size, got {len(a)} and {len(b)}")
     if len(a) == 0:
         raise ValueError("EMD of empty point clouds is undefined")
+    from scipy.optimize import linear_sum_assignment
+    from scipy.spatial.distance import cdist
+
     cost = cdist(np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64))
     rows, cols = linear_sum_assignment(cost)
     return float(cost[rows, cols].mean())

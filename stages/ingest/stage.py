@@ -9,6 +9,7 @@ reason, nothing of it is published, and the other sequences' work is kept.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import logging
 import os
@@ -23,6 +24,7 @@ from pydantic import Field
 from schemas.meta import DatasetMeta, QuarantineRecord
 from schemas.rangemap_spec import RangeMapSpec
 from schemas.tables import boxes_table, frames_table, points_table
+from stages.core.code_identity import code_identity
 from stages.core.compute import dask_client, each_result
 from stages.core.config import StageParams
 from stages.core.datasets import (
@@ -40,7 +42,6 @@ from stages.ingest.records import DEFAULT_MAX_RANGE_M, SequenceReader, check_ran
 
 log = logging.getLogger(__name__)
 
-CODE_VERSION = "1"
 Source = Literal["kitti-raw", "kitti-odometry", "nuscenes", "folder"]
 
 
@@ -91,9 +92,25 @@ class SequenceOutcome:
 
 
 def fingerprint(reader: SequenceReader) -> str:
-    """sha256 over the names and bytes of every raw file that determines the sequence's tables."""
+    """sha256 over the names and bytes of every raw file that determines the sequence's tables.
+
+    Hashed once per process for files of unchanged size and modification time (a flow resolves the same
+    drives once per seed)."""
+    paths = sorted(reader.source_files())
+    return _files_digest(tuple((path, *_size_and_mtime(path)) for path in paths))
+
+
+def _size_and_mtime(path: str) -> tuple[int, int]:
+    """(bytes, modification time in ns) of a raw file."""
+    stat = os.stat(path)
+    return stat.st_size, stat.st_mtime_ns
+
+
+@functools.lru_cache(maxsize=256)
+def _files_digest(files: tuple[tuple[str, int, int], ...]) -> str:
+    """sha256 over the names and bytes of ``files`` ((path, bytes, mtime ns), sorted by path)."""
     digest = hashlib.sha256()
-    for path in sorted(reader.source_files()):
+    for path, _, _ in files:
         digest.update(path.rsplit("/", 1)[-1].encode())
         with open(path, "rb") as f:
             while chunk := f.read(8 << 20):
@@ -163,7 +180,7 @@ def ingest_sequence(
     """
     params = sequence_params(reader, source, spec, max_range_m)
     return stream_sequence(
-        store, CODE_VERSION, params, reader.name, lambda sink: write_sequence(sink, reader, spec, max_range_m),
+        store, code_identity(__name__), params, reader.name, lambda sink: write_sequence(sink, reader, spec, max_range_m),
         fingerprint(reader) if raw_key is None else raw_key,
     )
 
@@ -209,7 +226,7 @@ def cached_version(
     """
     if raw_key is None:
         return None
-    version = compute_version("ingest", CODE_VERSION, sequence_params(reader, params.source, spec, params.max_range_m),
+    version = compute_version("ingest", code_identity(__name__), sequence_params(reader, params.source, spec, params.max_range_m),
                               [], raw_key)
     return version if store.exists("ingest", version) else None
 
@@ -253,7 +270,7 @@ def publish_source_dataset(store: ArtifactStore, params: IngestParams, outcomes:
     dataset_params = DatasetParams(source=params.source, preset=params.preset, quarantined=quarantined)
     return publish_dataset(
         store,
-        CODE_VERSION,
+        code_identity(__name__),
         dataset_params,
         [store.get(o.version) for o in good if o.version],
         [QuarantineRecord(sequence=s, reason=r) for s, r in quarantined],
@@ -285,7 +302,7 @@ def run_subset(store: ArtifactStore, dataset_version: str, sequences: list[str],
     # the subset depends on its sequences only, not on the dataset it was cut from: the test set of a
     # growing dataset keeps its version, so results on it stay comparable and cached
     params = SubsetParams(label=label, sequences=list(sequences))
-    return publish_dataset(store, CODE_VERSION, params, [by_name[name] for name in sequences])
+    return publish_dataset(store, code_identity(__name__), params, [by_name[name] for name in sequences])
 
 
 def split_names(names: list[str], test_sequences: int) -> tuple[list[str], list[str]]:

@@ -15,7 +15,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d
 
 from stages.simulate.config import StreetParams
 
@@ -40,6 +39,14 @@ SWAY_WAVELENGTHS = (6.0, 20.0)
 """Wavelengths (metres of walk) of a pedestrian's sideways weaving."""
 WALK_TURN_WEIGHTS = {"turn": 0.4, "cross": 0.35, "cross-turn": 0.25}
 """At a block corner a pedestrian turns along the block, crosses straight on, or turns and crosses."""
+
+
+def _smoothed(path: np.ndarray, sigma: float) -> np.ndarray:
+    """A polyline (K, D) smoothed along its samples by a Gaussian of ``sigma`` samples, ends held (scipy is
+    imported here: only simulating needs it, not resolving versions)."""
+    from scipy.ndimage import gaussian_filter1d
+
+    return gaussian_filter1d(path, sigma, axis=0, mode="nearest")
 
 
 def road_half_width(streets: StreetParams) -> float:
@@ -267,7 +274,7 @@ def plan_route(streets: StreetParams, rng: np.random.Generator, start: tuple[int
         leg_origin, leg_dir, leg_u0 = node_xy, d_new, v_start
         lane = lanes - 1 if turn == -1 else 0
         offset, changes, u_block_start, block_u0 = o_out, [], 0.0, v_start
-    xy = gaussian_filter1d(np.concatenate(pieces), ROUTE_SMOOTHING / SAMPLE_STEP, axis=0, mode="nearest")
+    xy = _smoothed(np.concatenate(pieces), ROUTE_SMOOTHING / SAMPLE_STEP)
     return Path.from_points(wander(xy, rng, drift, DRIFT_WAVELENGTHS, SAMPLE_STEP))
 
 
@@ -319,5 +326,5 @@ def plan_walk(streets: StreetParams, rng: np.random.Generator, node: tuple[int, 
             travelled += 2.0 * lateral
             origin, e, n = junction, -n, -e
     dense = np.concatenate([_segment(a, b) for a, b in itertools.pairwise(points)] + [points[-1][None]])
-    dense = gaussian_filter1d(dense, WALK_SMOOTHING / WALK_STEP, axis=0, mode="nearest")
+    dense = _smoothed(dense, WALK_SMOOTHING / WALK_STEP)
     return Path.from_points(wander(dense, rng, sway, SWAY_WAVELENGTHS, WALK_STEP))

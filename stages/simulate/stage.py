@@ -21,8 +21,6 @@ from stages.simulate.writer import (
 
 log = logging.getLogger(__name__)
 
-CODE_VERSION = "2"
-"""Version of the simulator's behaviour; bump when the same parameters would give other bytes."""
 RAW_FOLDER = "_raw"
 """Folder of a local store that holds simulated raw drives (names starting with ``_`` are no stage)."""
 

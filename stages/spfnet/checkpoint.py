@@ -10,9 +10,10 @@ from typing import Any
 
 import torch
 
+from schemas.meta import ModelMeta
 from schemas.rangemap_spec import RangeMapSpec
 from stages.core.errors import InputError
-from stages.core.store import Artifact
+from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
 from stages.core.weights import load_weights
 from stages.spfnet.config import TrainParams
 from stages.spfnet.models import PointSPFNet, RangeSPFNet, build_model
@@ -49,3 +50,21 @@ def load_trained_model(artifact: Artifact, device: str = "cpu") -> TrainedModel:
     model.load_state_dict(payload["state_dict"])
     model.to(device).eval()
     return TrainedModel(model, params, spec)
+
+
+def publish_untrained(store: ArtifactStore, params: TrainParams, spec: RangeMapSpec, label: str) -> Artifact:
+    """A randomly initialised SPFNet (torch seed 0) published as a ``train`` artifact with the train stage's
+    layout (model.pt and ModelMeta; validation figures zero: it was never validated), versioned by the
+    fixed code label ``label``. For benchmarks and tests of the stages that read trained models."""
+    torch.manual_seed(0)
+    model = build_model(params.model, (spec.height, spec.width))
+
+    def build(writer: ArtifactWriter) -> None:
+        with writer.open(MODEL_FILE) as f:
+            torch.save(model_payload(model, params, spec), f)
+        writer.write_meta(ModelMeta(
+            preset=params.preset, kind=params.model.kind, past=params.window.past, future=params.window.future,
+            range_spec=spec, val_cd=0.0, identity_val_cd=0.0, val_cd_per_step=[], identity_val_cd_per_step=[],
+        ))
+
+    return store.run_stage("train", label, params, [], build)

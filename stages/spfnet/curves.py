@@ -7,6 +7,8 @@ from __future__ import annotations
 import csv
 import io
 
+from stages.core.plots import pyplot
+
 CURVE_FIELDS = (
     "epoch", "global_step", "lr", "train_loss", "train_chamfer", "train_l1", "train_bce", "val_cd"
 )
@@ -23,11 +25,7 @@ def curve_csv(rows: list[dict[str, float]]) -> bytes:
 
 def curve_png(rows: list[dict[str, float]], identity_cd: float) -> bytes:
     """Training loss and validation Chamfer distance (m^2) per epoch, with the Identity forecast's CD."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    from matplotlib import pyplot as plt
-
+    plt = pyplot()
     epochs = [r["epoch"] for r in rows]
     fig, (ax_loss, ax_cd) = plt.subplots(1, 2, figsize=(10, 4))
     ax_loss.plot(epochs, [r["train_loss"] for r in rows], marker="o", label="train objective")

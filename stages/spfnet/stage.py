@@ -15,15 +15,16 @@ trained on.
 from __future__ import annotations
 
 from functools import lru_cache
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 import pyarrow as pa
-import torch
 from pydantic import Field
 
 from schemas.forecasts import forecasts_table, shard_name
-from schemas.meta import ForecastsMeta
+from schemas.meta import ForecastsMeta, ModelMeta
+from schemas.rangemap_spec import RangeMapSpec
+from stages.core.code_identity import code_identity
 from stages.core.compute import DaskParams, torch_device
 from stages.core.datasets import DatasetView, load_dataset
 from stages.core.errors import InputError
@@ -31,12 +32,15 @@ from stages.core.shards import Shard, plan_shards, shard_frame_rows, write_shard
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
 from stages.geometry.rangemap import project
 from stages.geometry.registration import RegistrationConfig
-from stages.spfnet.checkpoint import TrainedModel, load_trained_model
+from stages.spfnet.config import TrainParams
 from stages.spfnet.data import Batch, SequenceArrays, WindowSet, read_sequence, sequence_arrays
 from stages.spfnet.ego import EgoBases, estimate_motions
-from stages.spfnet.losses import mask_logit_threshold
 
-CODE_VERSION = "1"
+if TYPE_CHECKING:
+    import torch
+
+    from stages.spfnet.checkpoint import TrainedModel
+
 STAGE = "forecast"
 
 
@@ -57,31 +61,39 @@ class ScanForecastParams(DaskParams):
     """LocalCluster workers (each holds a copy of the model). Not part of the version."""
 
 
-def method_label(trained: TrainedModel, params: ScanForecastParams) -> str:
-    """The report name of the forecasts."""
+def method_label(train: TrainParams, params: ScanForecastParams) -> str:
+    """The report name of the forecasts of a model trained with ``train``."""
     if params.label:
         return params.label
-    if trained.params.model.kind == "point":
+    if train.model.kind == "point":
         return "SPFNet-Point"
-    return "SPFNet-RM-Ego" if trained.params.model.output == "ego-residual" else "SPFNet-RM"
+    return "SPFNet-RM-Ego" if train.model.output == "ego-residual" else "SPFNet-RM"
 
 
-def check_compatible(trained: TrainedModel, model_version: str, dataset: DatasetView) -> None:
-    """InputError when the model was trained on another range-map spec than the dataset's."""
-    spec = dataset.spec
-    if trained.spec != spec:
+def trained_setup(model_artifact: Artifact) -> tuple[TrainParams, RangeMapSpec]:
+    """The training params and range spec of a ``train`` artifact, from its manifest (no weights loaded)."""
+    if model_artifact.stage != "train":
+        raise InputError(f"{model_artifact.version} is a {model_artifact.stage!r} artifact, not a trained SPFNet")
+    return TrainParams.model_validate(model_artifact.params), model_artifact.read_meta(ModelMeta).range_spec
+
+
+def check_compatible(train: TrainParams, spec: RangeMapSpec, model_version: str, dataset: DatasetView) -> None:
+    """InputError when the model (``train``, trained on ``spec``) cannot forecast the dataset's range maps."""
+    if spec != dataset.spec:
         raise InputError(
-            f"model {model_version} (preset {trained.params.preset!r}) was trained on range maps "
-            f"{trained.spec.name!r} {trained.spec.height}x{trained.spec.width}, but dataset "
-            f"{dataset.artifact.version} uses {spec.name!r} {spec.height}x{spec.width}"
+            f"model {model_version} (preset {train.preset!r}) was trained on range maps "
+            f"{spec.name!r} {spec.height}x{spec.width}, but dataset "
+            f"{dataset.artifact.version} uses {dataset.spec.name!r} {dataset.spec.height}x{dataset.spec.width}"
         )
-    if trained.params.model.kind == "point" and spec.mode == "ring":
+    if train.model.kind == "point" and spec.mode == "ring":
         raise InputError(f"model {model_version}: point forecasts cannot be projected to ring-mode range maps")
 
 
 @lru_cache(maxsize=4)
 def _cached_model(store_uri: str, model_version: str, device: str) -> TrainedModel:
     """The trained model, loaded once per worker process and device."""
+    from stages.spfnet.checkpoint import load_trained_model
+
     return load_trained_model(ArtifactStore(store_uri).get(model_version), device)
 
 
@@ -107,11 +119,17 @@ def shard_ego(store: ArtifactStore, trained: TrainedModel, shard: Shard, arrays:
 
 def _tensor(array: np.ndarray | None, device: str) -> torch.Tensor | None:
     """A Batch array on `device` (None stays None)."""
+    import torch
+
     return None if array is None else torch.from_numpy(array).to(device)
 
 
 def predict(trained: TrainedModel, batch: Batch, future: int, device: str) -> tuple[np.ndarray, np.ndarray]:
     """Future range maps (B, N, H, W) float32 metres and masks (B, N, H, W) bool of one Batch."""
+    import torch
+
+    from stages.spfnet.losses import mask_logit_threshold
+
     cfg, spec = trained.params.model, trained.spec
     with torch.no_grad():
         if cfg.kind == "range":
@@ -163,7 +181,7 @@ def forecast_shard(store: ArtifactStore, params: ScanForecastParams, model_versi
         np.tile(np.arange(1, future + 1), len(origin_rows)),
         arrays.frames[future_rows].reshape(-1),
         (arrays.timestamps[future_rows] - arrays.timestamps[origin_rows][:, None]).reshape(-1),
-        method_label(trained, params),
+        method_label(trained.params, params),
         np.concatenate(ranges).reshape(-1, trained.spec.height, trained.spec.width),
         np.concatenate(masks).reshape(-1, trained.spec.height, trained.spec.width),
     )
@@ -178,14 +196,21 @@ def _frames_slice(sequence: Artifact, shard: Shard) -> pa.Table:
 
 
 def run_forecast(store: ArtifactStore, params: ScanForecastParams, model_version: str, dataset_version: str) -> Artifact:
-    """Forecast every window of a dataset with a trained SPFNet; one forecasts artifact."""
+    """Forecast every window of a dataset with a trained SPFNet; one forecasts artifact.
+
+    Whether it is cached is decided from the model's manifest alone; a build first loads the model file
+    in this process, so a file that does not match its manifest is one clear error before any worker starts.
+    """
     model_artifact = store.get(model_version)
     dataset = load_dataset(store, dataset_version)
-    trained = load_trained_model(model_artifact, "cpu")
-    check_compatible(trained, model_artifact.version, dataset)
-    window = trained.params.window
+    train, spec = trained_setup(model_artifact)
+    check_compatible(train, spec, model_artifact.version, dataset)
+    window = train.window
 
     def build(writer: ArtifactWriter) -> None:
+        from stages.spfnet.checkpoint import load_trained_model
+
+        load_trained_model(model_artifact, "cpu")
         shards = plan_shards(dataset, window.past, window.future, params.stride, params.shard_windows,
                              window.max_gap_factor)
         with params.dask_client() as client:
@@ -196,16 +221,16 @@ def run_forecast(store: ArtifactStore, params: ScanForecastParams, model_version
             )
         writer.write_meta(
             ForecastsMeta(
-                method=method_label(trained, params),
+                method=method_label(train, params),
                 dataset=dataset.version,
-                range_spec=trained.spec,
+                range_spec=spec,
                 past=window.past,
                 future=window.future,
                 windows=sum(len(s.windows) for s in shards),
                 rows=rows,
                 model=model_artifact.version,
-                preset=trained.params.preset,
+                preset=train.preset,
             )
         )
 
-    return store.run_stage(STAGE, CODE_VERSION, params, [model_artifact.version, dataset.artifact.version], build)
+    return store.run_stage(STAGE, code_identity(__name__), params, [model_artifact.version, dataset.artifact.version], build)

@@ -20,6 +20,7 @@ import shutil
 
 from schemas.meta import ModelMeta
 from schemas.rangemap_spec import RangeMapSpec
+from stages.core.code_identity import code_identity
 from stages.core.datasets import load_dataset
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter, compute_version
 from stages.core.threads import threads_key
@@ -33,7 +34,6 @@ from stages.core.training.launch import (
 )
 from stages.spfnet.config import TrainParams
 
-CODE_VERSION = "1"
 STAGE = "train"
 
 
@@ -106,7 +106,7 @@ def run_train(
     dataset = load_dataset(store, dataset_version)
     dataset_version = dataset.version
     if node.node_rank > 0:
-        version = compute_version(STAGE, CODE_VERSION, params, [dataset_version], threads_key(threads))
+        version = compute_version(STAGE, code_identity(__name__), params, [dataset_version], threads_key(threads))
         return follow_node0(store, STAGE, version, node.node_rank,
                             lambda workdir: _launch(store, dataset_version, params, workdir, nproc, node, threads))
 
@@ -117,7 +117,7 @@ def run_train(
         _launch(store, dataset_version, params, workdir, nproc, node, threads)
         _publish_result(writer, os.path.join(workdir, RESULT_DIR), params, dataset.spec)
 
-    artifact = store.run_stage(STAGE, CODE_VERSION, params, [dataset_version], build, extra_key=threads_key(threads))
+    artifact = store.run_stage(STAGE, code_identity(__name__), params, [dataset_version], build, extra_key=threads_key(threads))
     shutil.rmtree(store.scratch_dir(STAGE, artifact.version), ignore_errors=True)
     return artifact
 

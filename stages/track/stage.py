@@ -47,6 +47,7 @@ from schemas.trajectories import (
     sample_name,
     trajectories_table,
 )
+from stages.core.code_identity import code_identity
 from stages.core.config import StageParams
 from stages.core.datasets import load_dataset
 from stages.core.errors import InputError
@@ -66,7 +67,6 @@ from stages.track import kitti
 from stages.track.sequences import track_sequence
 from stages.track.tracker import Tracker, TrackerConfig
 
-CODE_VERSION = "2"
 STAGE = "track"
 DETECTION_FILES = ("detections.parquet", "boxes.parquet")
 ORACLE_LABEL = "oracle: ground-truth boxes used as detections (upper bound, not a real pipeline)"
@@ -426,7 +426,7 @@ def run_track(
             )
         )
 
-    return store.run_stage(STAGE, CODE_VERSION, params, inputs, build, extra_key=extra)
+    return store.run_stage(STAGE, code_identity(__name__), params, inputs, build, extra_key=extra)
 
 
 def _folder_fingerprint(folder: Path) -> str:

@@ -13,7 +13,6 @@ from dataclasses import dataclass
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
-from scipy.optimize import linear_sum_assignment
 
 from stages.core.sequences import BoxSet, SequenceData
 from stages.core.windows import find_windows
@@ -94,6 +93,8 @@ def associate(track_xy: np.ndarray, gt_xy: np.ndarray, gate_m: float) -> tuple[n
     if track_xy.shape[0] == 0 or gt_xy.shape[0] == 0:
         empty = np.zeros(0, np.int64)
         return empty, empty
+    from scipy.optimize import linear_sum_assignment
+
     dist = np.linalg.norm(track_xy[:, None, :] - gt_xy[None, :, :], axis=-1)  # (T, G)
     feasible = dist <= gate_m
     rows, cols = linear_sum_assignment(np.where(feasible, dist, _INFEASIBLE_M))

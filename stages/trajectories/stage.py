@@ -14,7 +14,7 @@ K = 1 and 20), each run on the past tracks of the track stage (detect-then-forec
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 import pyarrow as pa
@@ -29,15 +29,17 @@ from schemas.trajectories import (
     PREDICTIONS_FILE,
     trajectories_table,
 )
+from stages.core.code_identity import code_identity
 from stages.core.config import StageParams
 from stages.core.errors import InputError
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
 from stages.trajectories.examples import past_tracks_arrays
 from stages.trajectories.forecasters import constant_velocity, fill_past, tracked_future
-from stages.trajectories.lstm import TrajectoryLSTM, lstm_forecast
 from stages.trajectories.train import load_forecaster
 
-CODE_VERSION = "1"
+if TYPE_CHECKING:
+    from stages.trajectories.lstm import TrajectoryLSTM
+
 STAGE = "trajectories"
 
 
@@ -89,6 +91,8 @@ def forecast(
         return np.repeat(one, params.num_samples, axis=1)
     if model.config.future != num_steps:
         raise InputError(f"forecaster predicts {model.config.future} steps, samples need {num_steps}")
+    from stages.trajectories.lstm import lstm_forecast
+
     filled = fill_past(xy, valid) if xy.shape[0] else xy
     return lstm_forecast(model, filled, params.num_samples, params.seed)
 
@@ -146,4 +150,4 @@ def run_forecast_tracks(
             )
         )
 
-    return store.run_stage(STAGE, CODE_VERSION, params, inputs, build)
+    return store.run_stage(STAGE, code_identity(__name__), params, inputs, build)

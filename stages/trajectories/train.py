@@ -10,12 +10,14 @@ fine-tuned on forecast scans). `load_forecaster` reads either back.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import torch
 from pydantic import Field
 
 from schemas.meta import TracksMeta, TrajectoryModelMeta
 from schemas.trajectories import GROUND_TRUTH_FILE, PAST_TRACKS_FILE
+from stages.core.code_identity import code_identity
 from stages.core.config import StageParams
 from stages.core.datasets import load_dataset
 from stages.core.errors import InputError
@@ -23,16 +25,11 @@ from stages.core.sequences import BoxSet, read_sequences
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
 from stages.core.weights import load_weights
 from stages.trajectories.examples import gt_examples, track_examples
-from stages.trajectories.lstm import (
-    LSTMConfig,
-    TrainConfig,
-    TrajectoryLSTM,
-    load_model,
-    save_model,
-    train_lstm,
-)
+from stages.trajectories.lstm_config import LSTMConfig, TrainConfig
 
-CODE_VERSION = "1"
+if TYPE_CHECKING:
+    from stages.trajectories.lstm import TrajectoryLSTM
+
 STAGE = "trajectory-forecaster"
 MODEL_FILE = "forecaster.pt"
 HISTORY_FILE = "history.json"
@@ -80,6 +77,10 @@ def _fit(
 ) -> None:
     """Train on past (E, M, 2), future (E, N, 2) metres (validation: `val_mask` (E,), see train_lstm)
     and write the model, its history and its metadata."""
+    import torch
+
+    from stages.trajectories.lstm import save_model, train_lstm
+
     config = LSTMConfig(
         past=params.past,
         future=params.future,
@@ -117,7 +118,7 @@ def run_train_trajectory_forecaster(
             )
         _fit(writer, params, past, future)
 
-    return store.run_stage(STAGE, CODE_VERSION, params, [dataset_version], build)
+    return store.run_stage(STAGE, code_identity(__name__), params, [dataset_version], build)
 
 
 def run_train_trajectory_forecaster_on_tracks(
@@ -193,11 +194,13 @@ def run_train_trajectory_forecaster_on_tracks(
         )
         _fit(writer, params, examples.past, examples.future, np.isin(examples.sequences, val_drives))
 
-    return store.run_stage(STAGE, CODE_VERSION, params, [tracks_art.version, dataset_version], build)
+    return store.run_stage(STAGE, code_identity(__name__), params, [tracks_art.version, dataset_version], build)
 
 
 def load_forecaster(store: ArtifactStore, model_version: str) -> TrajectoryLSTM:
     """The LSTM forecaster of a model artifact."""
+    from stages.trajectories.lstm import load_model
+
     art = store.get(model_version)
     if MODEL_FILE not in art.files:
         raise InputError(f"artifact {art.stage}/{art.version} has no {MODEL_FILE}")
