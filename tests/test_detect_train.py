@@ -17,12 +17,13 @@ from schemas.meta import DetectionsMeta, ForecastsMeta
 from schemas.rangemap_spec import RangeMapSpec
 from stages.core.config import StageParams
 from stages.core.errors import InputError
+from stages.core.sequences import sequence_boxes
 from stages.core.store import Artifact, ArtifactStore
 from stages.core.training.checkpoint import load_checkpoint
 from stages.core.training.launch import NodeLaunch, torchrun_command
 from stages.detect.clustering import ClusteringConfig
 from stages.detect.config import DetectorConfig, FinetuneParams, GridConfig, NetworkConfig, TrainingJob
-from stages.detect.data import dataset_sequences, forecast_scans, real_scans, sequence_boxes
+from stages.detect.data import dataset_sequences, forecast_scans, real_scans
 from stages.detect.model import load_detector
 from stages.detect.presets import get_preset
 from stages.detect.stage import DetectParams, run_detect

@@ -5,10 +5,10 @@ import pytest
 
 from stages.evaluate.detection_metrics import (
     EvalArea,
-    FrameBoxes,
+    EvaluatedFrame,
     ap_rows,
     average_precision,
-    frame_boxes,
+    evaluated_frame,
     match_frame,
     points_in_boxes,
     r40_from_curve,
@@ -21,9 +21,9 @@ def car_at(x: float, y: float = 0.0, z: float = 0.0, yaw: float = 0.0) -> np.nda
     return CAR + [x, y, z, 0, 0, 0, yaw]
 
 
-def frame(gt, det, scores, ignored=None, gt_cats=None, det_cats=None) -> FrameBoxes:
+def frame(gt, det, scores, ignored=None, gt_cats=None, det_cats=None) -> EvaluatedFrame:
     gt, det = np.array(gt).reshape(-1, 7), np.array(det).reshape(-1, 7)
-    return FrameBoxes(gt, np.array(gt_cats or ["Car"] * len(gt)),
+    return EvaluatedFrame(gt, np.array(gt_cats or ["Car"] * len(gt)),
                       np.zeros(len(gt), bool) if ignored is None else np.array(ignored),
                       det, np.array(det_cats or ["Car"] * len(det)), np.array(scores, float))
 
@@ -112,7 +112,7 @@ def test_points_and_area_decide_what_is_ignored() -> None:
     inside = box[:3] + rng.uniform(-0.5, 0.5, (7, 3))
     assert points_in_boxes(np.r_[inside, [[0, 0, 0], [10, 3, 0]]], box[None]).tolist() == [7]
     gt = np.array([box, car_at(-30), car_at(12, 10)])
-    f = frame_boxes(gt, np.array(["Car"] * 3), inside, np.array([car_at(-30)]), np.array(["Car"]), np.array([0.5]),
+    f = evaluated_frame(gt, np.array(["Car"] * 3), inside, np.array([car_at(-30)]), np.array(["Car"]), np.array([0.5]),
                     EvalArea(x_range=(0.0, 50.0), y_range=(-20.0, 20.0), min_points=5))
     assert f.gt_ignored.tolist() == [False, True, True]  # outside x; inside but without points
     assert len(f.det_boxes) == 0  # the detection outside the area is dropped

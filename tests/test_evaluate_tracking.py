@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from stages.evaluate.tracking_metrics import FrameBoxes, evaluate_tracking
+from stages.evaluate.tracking_metrics import TrackedBoxes, evaluate_tracking
 
 CAR = [0.0, 0.0, 0.0, 4.0, 2.0, 1.5, 0.0]
 
@@ -13,10 +13,10 @@ def _at(x: float, y: float) -> list[float]:
     return [x, y, *CAR[2:]]
 
 
-def _gt(frames: int) -> FrameBoxes:
+def _gt(frames: int) -> TrackedBoxes:
     """Two cars, 10 m apart, standing still for `frames` frames (ids 7 and 8)."""
     rows = [(f, i, _at(10.0 * k, 0.0)) for f in range(frames) for k, i in enumerate((7, 8))]
-    return FrameBoxes.of([r[0] for r in rows], [r[1] for r in rows], [r[2] for r in rows])
+    return TrackedBoxes.of([r[0] for r in rows], [r[1] for r in rows], [r[2] for r in rows])
 
 
 def test_perfect_tracks():
@@ -32,7 +32,7 @@ def test_identity_switch_miss_false_positive_and_motp():
     gt = _gt(3)
     # car 7: id 1 in frames 0-1, id 3 in frame 2 (one switch); car 8: shifted 1 m along its length in
     # frame 0 (IoU 3/5), 3.5 m in frame 1 (IoU 1/15 < 0.25: a miss and a false positive), gone in frame 2
-    hyp = FrameBoxes.of(
+    hyp = TrackedBoxes.of(
         [0, 1, 2, 0, 1],
         [1, 1, 3, 2, 2],
         [_at(0, 0), _at(0, 0), _at(0, 0), _at(11.0, 0), _at(13.5, 0)],
@@ -45,8 +45,8 @@ def test_identity_switch_miss_false_positive_and_motp():
 
 def test_amota_over_score_thresholds_by_hand():
     # one car over 4 frames tracked with falling scores, plus a confident false positive in frame 0
-    gt = FrameBoxes.of(range(4), [1] * 4, [_at(0, 0)] * 4)
-    hyp = FrameBoxes.of([0, 1, 2, 3, 0], [1, 1, 1, 1, 9], [_at(0, 0)] * 4 + [_at(30, 0)],
+    gt = TrackedBoxes.of(range(4), [1] * 4, [_at(0, 0)] * 4)
+    hyp = TrackedBoxes.of([0, 1, 2, 3, 0], [1, 1, 1, 1, 9], [_at(0, 0)] * 4 + [_at(30, 0)],
                         [0.9, 0.8, 0.7, 0.6, 0.95])
     report = evaluate_tracking({"s": (gt, hyp)}, num_recalls=4)
     # recall 1/4 .. 1 at thresholds 0.9 .. 0.6: FN 3, 2, 1, 0 and the FP every time
@@ -60,7 +60,7 @@ def test_amota_over_score_thresholds_by_hand():
 def test_unreached_recall_levels_add_zero():
     # the tracker finds half of the ground truth: levels above recall 1/2 add nothing
     gt = _gt(2)
-    hyp = FrameBoxes.of([0, 1], [1, 1], [_at(0, 0)] * 2)
+    hyp = TrackedBoxes.of([0, 1], [1, 1], [_at(0, 0)] * 2)
     report = evaluate_tracking({"a": (gt, hyp), "b": (gt, hyp)}, num_recalls=4)
     assert len(report["curve"]) == 2
     assert report["clear_mot"]["recall"] == pytest.approx(0.5)

@@ -12,11 +12,12 @@ from real_data import REAL, require
 
 from stages.core.errors import InputError
 from stages.core.kitti_calib import parse_calib_file
+from stages.core.kitti_tracklets import parse_tracklets
 from stages.geometry import poses as P
 from stages.ingest.discover import discover
 from stages.ingest.kitti_raw import KittiRawReader, discover_kitti_raw
 from stages.ingest.oxts import read_imu_to_velo, read_kitti_timestamps, read_oxts_file, read_oxts_folder
-from stages.ingest.tracklets import parse_tracklets, tracklets_to_boxes
+from stages.ingest.tracklets import tracklets_to_boxes
 
 META = REAL / "kitti_raw_meta"
 CALIB = META / "2011_09_26_calib" / "2011_09_26"
@@ -131,8 +132,9 @@ def test_kitti_raw_boxes_from_tracklets(drive: Path) -> None:
 def test_real_tracklet_sample_parses() -> None:
     (tracklet,) = parse_tracklets(TRACKLET_SAMPLE)
     assert tracklet.category == "Car" and tracklet.first_frame == 0
-    assert tracklet.poses.shape == (765, 6)
-    assert (tracklet.height, tracklet.width, tracklet.length) == (1.5, 1.5, 4.2)
+    assert tracklet.translation.shape == tracklet.rotation.shape == (765, 3)
+    assert tracklet.size.tolist() == [4.2, 1.5, 1.5]  # l w h
+    assert set(tracklet.state.tolist()) <= {1, 2} and tracklet.occlusion.shape == tracklet.truncation.shape == (765,)
     boxes = tracklets_to_boxes([tracklet], 765, "sample")
     assert len(boxes) == 765 and np.all(boxes.boxes[:, 2] == pytest.approx(0.0))
     with pytest.raises(InputError, match="runs to frame 764 but the drive has 100 frames"):

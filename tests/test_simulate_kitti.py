@@ -18,6 +18,7 @@ import pytest
 from simulate_meshes import open3d_scene
 
 from stages.core.kitti_calib import parse_calib_file
+from stages.core.kitti_tracklets import parse_tracklets
 from stages.geometry.rangemap import ring_indices
 from stages.ingest.kitti_raw import discover_kitti_raw
 from stages.ingest.oxts import read_kitti_timestamps, read_oxts_file
@@ -88,6 +89,21 @@ def test_layout_and_formats(written):
     assert reader.num_frames == FRAMES
     raw = np.fromfile(scans[3], dtype="<f4").reshape(-1, 4)
     assert np.array_equal(raw, drive.scans[3]) and np.all((raw[:, 3] >= 0) & (raw[:, 3] <= 0.99))
+
+
+def test_written_tracklets_read_back_as_the_same_tracklets(written):
+    """The one Tracklet model round-trips through tracklet_labels.xml, to the file's 6 (4 for the
+    occlusion fraction) decimals, annotation fields included."""
+    _, drive, folder, _ = written
+    read = parse_tracklets(folder / "tracklet_labels.xml")
+    assert len(read) == len(drive.tracklets)
+    for back, made in zip(read, drive.tracklets, strict=True):
+        assert (back.category, back.first_frame) == (made.category, made.first_frame)
+        for field in ("size", "translation", "rotation"):
+            np.testing.assert_allclose(getattr(back, field), getattr(made, field), atol=5e-7)
+        np.testing.assert_allclose(back.occlusion_fraction, made.occlusion_fraction, atol=5e-5)
+        for field in ("state", "occlusion", "truncation"):
+            assert getattr(back, field).tolist() == getattr(made, field).tolist()
 
 
 def _relative(poses: np.ndarray) -> np.ndarray:

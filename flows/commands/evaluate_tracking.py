@@ -12,7 +12,7 @@ import numpy as np
 import typer
 
 from stages.core.errors import InputError
-from stages.evaluate.tracking_metrics import MIN_IOU, NUM_RECALLS, FrameBoxes, evaluate_tracking
+from stages.evaluate.tracking_metrics import MIN_IOU, NUM_RECALLS, TrackedBoxes, evaluate_tracking
 from stages.track import kitti
 
 if TYPE_CHECKING:
@@ -32,11 +32,11 @@ def read_kitti_tracks(path: Path) -> kitti.KittiTracks:
     return kitti.read_tracks(path)
 
 
-def category_boxes(tracks: kitti.KittiTracks, category: str) -> FrameBoxes:
+def category_boxes(tracks: kitti.KittiTracks, category: str) -> TrackedBoxes:
     """The boxes of one category of a tracking file, in the Velodyne axes."""
     keep = tracks.types == category
     boxes = kitti.camera_to_velo(tracks.camera_boxes[keep], CAMERA_AXES)
-    return FrameBoxes.of(tracks.frames[keep], tracks.track_ids[keep], boxes, tracks.scores[keep])
+    return TrackedBoxes.of(tracks.frames[keep], tracks.track_ids[keep], boxes, tracks.scores[keep])
 
 
 def check_categories(gt_dir: Path, ground_truth: dict[str, kitti.KittiTracks], categories: tuple[str, ...]) -> None:

@@ -20,11 +20,10 @@ from stages.baselines.methods import LABELS, Method, MethodConfig, forecast_scan
 from stages.core.code_identity import code_identity
 from stages.core.compute import DaskParams
 from stages.core.datasets import load_dataset
+from stages.core.sequences import read_frames_slice, read_points_by_frame
 from stages.core.shards import (
     Shard,
     plan_shards,
-    read_frames_slice,
-    read_points_by_frame,
     shard_frame_rows,
     write_shard_tables,
 )

@@ -11,13 +11,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-import numpy as np
 import pyarrow as pa
 
 from stages.core.compute import each_result
 from stages.core.datasets import DatasetView
 from stages.core.errors import InputError
-from stages.core.store import Artifact, ArtifactWriter
+from stages.core.sequences import frames_table
+from stages.core.store import ArtifactWriter
 from stages.core.windows import Window, find_windows
 
 if TYPE_CHECKING:
@@ -39,7 +39,7 @@ def plan_shards(
     """Windows of every sequence, cut into shards of at most ``shard_windows`` windows."""
     shards: list[Shard] = []
     for sequence in dataset.sequences:
-        table = sequence.read_table("frames.parquet", columns=["sequence", "frame", "timestamp"]).sort_by("frame")
+        table = frames_table(sequence, columns=["sequence", "frame", "timestamp"]).sort_by("frame")
         if table.num_rows == 0:
             continue
         name = table.column("sequence")[0].as_py()
@@ -65,29 +65,6 @@ def plan_shards(
 def shard_frame_rows(shard: Shard) -> tuple[int, int]:
     """First and last row (inclusive) of the frames table that the shard's windows touch."""
     return min(w.rows[0] for w in shard.windows), max(w.rows[-1] for w in shard.windows)
-
-
-def read_frames_slice(sequence: Artifact, first: int, last: int) -> pa.Table:
-    """Rows ``first..last`` (inclusive) of a sequence's frames table, sorted by frame."""
-    frames = sequence.read_table("frames.parquet", columns=["frame"]).column("frame").to_numpy()
-    order = np.sort(frames)
-    lo, hi = int(order[first]), int(order[last])
-    table = sequence.read_table("frames.parquet", filters=[("frame", ">=", lo), ("frame", "<=", hi)])
-    return table.sort_by("frame")
-
-
-def read_points_by_frame(sequence: Artifact, frames: list[int]) -> dict[int, np.ndarray]:
-    """Raw scans of the given frames: {frame: (K,3) float32 x y z metres in its sensor frame}."""
-    wanted = sorted({int(f) for f in frames})
-    table = sequence.read_table(
-        "points.parquet", columns=["frame", "x", "y", "z"], filters=[("frame", "in", wanted)]
-    )
-    frame = table.column("frame").to_numpy()
-    xyz = np.stack([table.column(c).to_numpy() for c in ("x", "y", "z")], axis=1).astype(np.float32)
-    order = np.argsort(frame, kind="stable")
-    frame, xyz = frame[order], xyz[order]
-    bounds = np.searchsorted(frame, wanted + [wanted[-1] + 1]) if wanted else []
-    return {f: xyz[bounds[i] : bounds[i + 1]] for i, f in enumerate(wanted)}
 
 
 def write_shard_tables(

@@ -18,9 +18,16 @@ import pyarrow.compute as pc
 
 from schemas.forecasts import forecasts_arrays, shard_names
 from schemas.tables import spec_of
-from stages.core.datasets import BOXES_FILE, DatasetView, load_dataset
+from stages.core.datasets import DatasetView, load_dataset
 from stages.core.errors import InputError
-from stages.core.sequences import BoxSet, boxes_from_table, empty_boxes
+from stages.core.sequences import (
+    BoxSet,
+    boxes_table,
+    frame_numbers,
+    read_points_by_frame,
+    sequence_boxes,
+    sequence_name,
+)
 from stages.core.store import Artifact, ArtifactStore
 from stages.detect.augment import augment_scan, sample_rng
 from stages.detect.config import AugmentConfig, DetectorConfig
@@ -48,28 +55,6 @@ class LabelledScan:
     categories: np.ndarray
 
 
-def split_points_by_frame(frames: np.ndarray, xyz: np.ndarray) -> dict[int, np.ndarray]:
-    """Points (K, 3) with frame (K,) per point -> {frame: (K_f, 3)}."""
-    order = np.argsort(frames, kind="stable")
-    frames, xyz = frames[order], xyz[order]
-    unique, starts = np.unique(frames, return_index=True)
-    ends = np.r_[starts[1:], len(frames)]
-    return {int(f): xyz[s:e] for f, s, e in zip(unique, starts, ends, strict=True)}
-
-
-def sequence_name(sequence: Artifact) -> str:
-    """The name of a sequence artifact (its frames' `sequence` column)."""
-    names = sequence.read_table("frames.parquet", columns=["sequence"]).column("sequence")
-    if len(names) == 0:
-        raise InputError(f"sequence artifact {sequence.version} has no frames")
-    return str(names[0].as_py())
-
-
-def sequence_boxes(sequence: Artifact, name: str) -> BoxSet:
-    """The true boxes of one sequence artifact."""
-    return boxes_from_table(sequence.read_table("boxes.parquet")).get(name, empty_boxes())
-
-
 def boxes_of_frame(boxes: BoxSet, frame: int) -> tuple[np.ndarray, np.ndarray]:
     """(N, 7) boxes and (N,) categories of `frame`."""
     sel = boxes.frames == frame
@@ -85,7 +70,7 @@ def box_counts(dataset: DatasetView) -> Counter[str]:
     """Number of true boxes per category over every sequence of a dataset (reads one column)."""
     counts: Counter[str] = Counter()
     for sequence in dataset.sequences:
-        column = sequence.read_table(BOXES_FILE, columns=["category"]).column("category")
+        column = boxes_table(sequence, columns=["category"]).column("category")
         for entry in pc.value_counts(column).to_pylist():
             counts[entry["values"]] += entry["counts"]
     return counts
@@ -106,10 +91,8 @@ def require_boxes(dataset: DatasetView, categories: Sequence[str]) -> None:
 def real_scans(sequence: Artifact, frame_stride: int = 1) -> list[LabelledScan]:
     """Every frame_stride-th real scan of a sequence artifact with its true boxes, by frame."""
     name = sequence_name(sequence)
-    table = sequence.read_table("points.parquet", columns=["frame", "x", "y", "z"])
-    xyz = np.stack([table.column(c).to_numpy() for c in ("x", "y", "z")], axis=1).astype(np.float32)
-    by_frame = split_points_by_frame(table.column("frame").to_numpy(), xyz)
-    frames = np.sort(sequence.read_table("frames.parquet", columns=["frame"]).column("frame").to_numpy())
+    frames = frame_numbers(sequence)
+    by_frame = read_points_by_frame(sequence, frames[::frame_stride].tolist())
     boxes = sequence_boxes(sequence, name)
     out = []
     for frame in frames[::frame_stride]:

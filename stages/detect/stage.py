@@ -33,10 +33,9 @@ from stages.core.code_identity import code_identity
 from stages.core.compute import DaskParams, each_result, torch_device
 from stages.core.datasets import load_dataset
 from stages.core.errors import InputError
-from stages.core.shards import read_points_by_frame
+from stages.core.sequences import frame_numbers, read_points_by_frame, sequence_name
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
 from stages.detect.base import Detector, ScanDetections
-from stages.detect.data import sequence_name
 from stages.detect.model import DETECTOR_STAGES, load_detector
 from stages.geometry.rangemap import unproject
 
@@ -192,7 +191,7 @@ def plan_real_shards(store: ArtifactStore, dataset_version: str, frames_per_shar
     """Shards of up to frames_per_shard frames of each sequence of a dataset artifact."""
     shards: list[ScanShard] = []
     for sequence in load_dataset(store, dataset_version).sequences:
-        frames = np.sort(sequence.read_table("frames.parquet", columns=["frame"]).column("frame").to_numpy())
+        frames = frame_numbers(sequence)
         for start in range(0, len(frames), frames_per_shard):
             chunk = tuple(int(f) for f in frames[start : start + frames_per_shard])
             shards.append(ScanShard(len(shards), sequence.version, frames=chunk))

@@ -25,11 +25,10 @@ from stages.core.code_identity import code_identity
 from stages.core.compute import DaskParams, each_result
 from stages.core.datasets import load_dataset
 from stages.core.errors import InputError
+from stages.core.sequences import read_frames_slice, read_points_by_frame
 from stages.core.shards import (
     Shard,
     plan_shards,
-    read_frames_slice,
-    read_points_by_frame,
     shard_frame_rows,
 )
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter

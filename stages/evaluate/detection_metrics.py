@@ -36,7 +36,7 @@ IOU_THRESHOLDS: dict[str, tuple[float, ...]] = {"Car": (0.7, 0.5), "Pedestrian":
 
 
 @dataclass(frozen=True)
-class FrameBoxes:
+class EvaluatedFrame:
     """One evaluated frame: true boxes (N, 7) with categories (N,) and ignore flags (N,) bool;
     detections (M, 7) with categories (M,) and scores (M,)."""
 
@@ -86,7 +86,7 @@ def r40_from_curve(recall: np.ndarray, precision: np.ndarray) -> float:
     return 100.0 * total / RECALL_POSITIONS
 
 
-def average_precision(frames: Sequence[FrameBoxes], category: str, threshold: float, kind: Kind = "bev") -> APResult:
+def average_precision(frames: Sequence[EvaluatedFrame], category: str, threshold: float, kind: Kind = "bev") -> APResult:
     """AP|R40 of `category` at IoU `threshold` over `frames` (see the module protocol)."""
     iou = iou_bev if kind == "bev" else iou_3d
     scores, outcomes = [], []
@@ -142,7 +142,7 @@ def in_area(boxes: np.ndarray, x_range: tuple[float, float], y_range: tuple[floa
             & (boxes[:, 1] >= y_range[0]) & (boxes[:, 1] < y_range[1]))
 
 
-def ap_rows(frames: Sequence[FrameBoxes], categories: Sequence[str]) -> list[dict[str, object]]:
+def ap_rows(frames: Sequence[EvaluatedFrame], categories: Sequence[str]) -> list[dict[str, object]]:
     """One row per (category with true boxes, KITTI IoU threshold): AP|R40 BEV and 3D in percent."""
     rows = []
     for category in categories:
@@ -166,8 +166,8 @@ class EvalArea:
     """True boxes with fewer points of the real scan of their frame inside are ignored."""
 
 
-def frame_boxes(gt_boxes: np.ndarray, gt_categories: np.ndarray, gt_points: np.ndarray, det_boxes: np.ndarray,
-                det_categories: np.ndarray, det_scores: np.ndarray, area: EvalArea) -> FrameBoxes:
+def evaluated_frame(gt_boxes: np.ndarray, gt_categories: np.ndarray, gt_points: np.ndarray, det_boxes: np.ndarray,
+                det_categories: np.ndarray, det_scores: np.ndarray, area: EvalArea) -> EvaluatedFrame:
     """One evaluated frame: true boxes outside `area` or with fewer than min_points points of the real
     scan gt_points (P, 3+) are ignored; detections outside `area` are dropped."""
     gt_boxes, det_boxes = check_boxes(gt_boxes), check_boxes(det_boxes)
@@ -175,5 +175,5 @@ def frame_boxes(gt_boxes: np.ndarray, gt_categories: np.ndarray, gt_points: np.n
     if area.min_points > 0 and len(gt_boxes):
         ignored |= points_in_boxes(gt_points, gt_boxes) < area.min_points
     keep = in_area(det_boxes, area.x_range, area.y_range)
-    return FrameBoxes(gt_boxes, np.asarray(gt_categories), ignored, det_boxes[keep],
+    return EvaluatedFrame(gt_boxes, np.asarray(gt_categories), ignored, det_boxes[keep],
                       np.asarray(det_categories)[keep], np.asarray(det_scores)[keep])

@@ -19,10 +19,9 @@ from schemas.detections import DETECTIONS_FILE
 from schemas.forecasts import shard_names
 from schemas.meta import DetectionsMeta, ForecastsMeta
 from stages.core.datasets import load_dataset
-from stages.core.sequences import BoxSet, boxes_from_table, empty_boxes
-from stages.core.shards import read_points_by_frame
+from stages.core.sequences import BoxSet, frames_table, read_points_by_frame, sequence_boxes
 from stages.core.store import Artifact, ArtifactStore
-from stages.evaluate.detection_metrics import EvalArea, FrameBoxes, ap_rows, frame_boxes
+from stages.evaluate.detection_metrics import EvalArea, EvaluatedFrame, ap_rows, evaluated_frame
 
 BOX_COLUMNS = ("x", "y", "z", "l", "w", "h", "yaw")
 CATEGORIES = ("Car", "Pedestrian", "Cyclist")
@@ -40,11 +39,11 @@ def load_truth(store: ArtifactStore, dataset_version: str) -> dict[str, TruthSeq
     """{sequence name: TruthSequence} of a dataset artifact."""
     out = {}
     for sequence in load_dataset(store, dataset_version).sequences:
-        frames = sequence.read_table("frames.parquet", columns=["sequence", "frame"])
+        frames = frames_table(sequence, columns=["sequence", "frame"])
         if frames.num_rows == 0:
             continue
         name = str(frames.column("sequence")[0].as_py())
-        boxes = boxes_from_table(sequence.read_table("boxes.parquet")).get(name, empty_boxes())
+        boxes = sequence_boxes(sequence, name)
         out[name] = TruthSequence(boxes, read_points_by_frame(sequence, frames.column("frame").to_pylist()))
     return out
 
@@ -75,8 +74,8 @@ def scanned(store: ArtifactStore, detections: Artifact, truth: dict[str, TruthSe
 
 
 def evaluated_frames(store: ArtifactStore, detections: Artifact, truth: dict[str, TruthSequence], area: EvalArea,
-                     steps: Sequence[int] | None = None) -> list[FrameBoxes]:
-    """The FrameBoxes of every scan of a detections artifact (only forecast steps in `steps`, if given)."""
+                     steps: Sequence[int] | None = None) -> list[EvaluatedFrame]:
+    """The EvaluatedFrame of every scan of a detections artifact (only forecast steps in `steps`, if given)."""
     detections.read_meta(DetectionsMeta)  # InputError unless a detections artifact
     found = _detections_by_scan(detections.read_table(DETECTIONS_FILE))
     empty = (np.zeros((0, 7)), np.zeros(0, dtype=str), np.zeros(0))
@@ -87,7 +86,7 @@ def evaluated_frames(store: ArtifactStore, detections: Artifact, truth: dict[str
         seq = truth[name]
         sel = seq.boxes.frames == frame
         det = found.get((name, origin, step), empty)
-        frames.append(frame_boxes(seq.boxes.boxes[sel], seq.boxes.categories[sel],
+        frames.append(evaluated_frame(seq.boxes.boxes[sel], seq.boxes.categories[sel],
                                   seq.points.get(frame, np.zeros((0, 3))), *det, area))
     return frames
 
@@ -107,7 +106,7 @@ def ap_table(store: ArtifactStore, entries: Sequence[tuple[str, str]], area: Eva
         meta = detections.read_meta(DetectionsMeta)
         truth = truths.setdefault(meta.dataset, load_truth(store, meta.dataset))
         frames = evaluated_frames(store, detections, truth, area)
-        selections: list[tuple[object, list[FrameBoxes]]] = [("all", frames)]
+        selections: list[tuple[object, list[EvaluatedFrame]]] = [("all", frames)]
         forecast = meta.forecasts is not None
         method = store.read_meta(meta.forecasts, ForecastsMeta).method if forecast else "real scans"
         if per_step and forecast:

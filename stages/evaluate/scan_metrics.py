@@ -23,7 +23,7 @@ from schemas.forecasts import forecasts_arrays
 from schemas.rangemap_spec import RangeMapSpec
 from schemas.tables import frames_arrays, spec_of
 from stages.core.errors import InputError
-from stages.core.shards import read_points_by_frame
+from stages.core.sequences import frames_table, read_points_by_frame
 from stages.core.store import Artifact
 from stages.geometry.emd import EMD_POINTS, emd
 from stages.geometry.rangemap import unproject
@@ -71,7 +71,7 @@ def true_clouds(sequence: Artifact, frames: list[int], truth: Truth) -> dict[int
     """{frame: (T,3) true cloud} of a sequence artifact: raw scan or range-map reconstruction."""
     if truth == "points":
         return read_points_by_frame(sequence, frames)
-    table = sequence.read_table("frames.parquet", filters=[("frame", "in", sorted(set(frames)))])
+    table = frames_table(sequence, filters=[("frame", "in", sorted(set(frames)))])
     spec = spec_of(table.schema, f"sequence {sequence.version} frames.parquet")
     arrays = frames_arrays(table)
     return {

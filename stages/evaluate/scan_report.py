@@ -24,7 +24,7 @@ from stages.core.code_identity import code_identity
 from stages.core.compute import DaskParams, each_result
 from stages.core.datasets import DatasetView, load_dataset
 from stages.core.errors import InputError
-from stages.core.shards import read_points_by_frame
+from stages.core.sequences import frames_table, read_points_by_frame
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
 from stages.evaluate.scan_metrics import FrameScore, Truth, score_dicts, score_shard
 from stages.evaluate.scan_plots import bev_figure, horizon_figure, range_figure
@@ -171,7 +171,7 @@ def _forecast_row(fi: ForecastInput, sequence: str, origin: int, step: int) -> t
 
 def _true_range(sequence: Artifact, frame: int) -> np.ndarray:
     """Range map (H,W) of one frame of a sequence artifact."""
-    table = sequence.read_table("frames.parquet", filters=[("frame", "=", frame)])
+    table = frames_table(sequence, filters=[("frame", "=", frame)])
     return frames_arrays(table)["range"][0]
 
 

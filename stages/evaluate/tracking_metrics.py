@@ -34,7 +34,7 @@ NUM_RECALLS = 40
 
 
 @dataclass(frozen=True)
-class FrameBoxes:
+class TrackedBoxes:
     """Boxes of one sequence with identities, one row per (frame, object) (R rows).
 
     frames (R,) int; ids (R,) int; boxes (R, 7) x y z l w h yaw in each frame's sensor frame;
@@ -47,12 +47,12 @@ class FrameBoxes:
     scores: np.ndarray
 
     @staticmethod
-    def of(frames, ids, boxes, scores=None) -> FrameBoxes:
+    def of(frames, ids, boxes, scores=None) -> TrackedBoxes:
         """Validated arrays: frames/ids (R,) int64, boxes (R, 7) float64, scores (R,) (default 1)."""
         boxes = check_boxes(boxes)
         count = boxes.shape[0]
         scores = np.ones(count) if scores is None else np.asarray(scores, np.float64).reshape(count)
-        return FrameBoxes(
+        return TrackedBoxes(
             np.asarray(frames, np.int64).reshape(count), np.asarray(ids, np.int64).reshape(count), boxes, scores
         )
 
@@ -67,7 +67,7 @@ class _Frame:
     distance: np.ndarray
 
 
-def _frames(gt: FrameBoxes, hyp: FrameBoxes, min_iou: float) -> list[_Frame]:
+def _frames(gt: TrackedBoxes, hyp: TrackedBoxes, min_iou: float) -> list[_Frame]:
     """Per frame (union of both sides' frames, sorted) the ids and the 1 - IoU distances, NaN below min_iou."""
     out = []
     for frame in np.union1d(gt.frames, hyp.frames):
@@ -133,7 +133,7 @@ def _matched_scores(frames_per_seq: list[list[_Frame]], accumulators: list[mm.MO
 
 
 def evaluate_tracking(
-    sequences: dict[str, tuple[FrameBoxes, FrameBoxes]], min_iou: float = MIN_IOU, num_recalls: int = NUM_RECALLS
+    sequences: dict[str, tuple[TrackedBoxes, TrackedBoxes]], min_iou: float = MIN_IOU, num_recalls: int = NUM_RECALLS
 ) -> dict:
     """CLEAR-MOT and sAMOTA / AMOTA / AMOTP of tracker output pooled over sequences.
 

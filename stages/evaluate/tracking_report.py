@@ -21,9 +21,9 @@ from stages.core.config import StageParams
 from stages.core.errors import InputError
 from stages.core.sequences import BoxSet, boxes_from_table, empty_boxes
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
-from stages.evaluate.detection_metrics import EvalArea, frame_boxes, in_area
+from stages.evaluate.detection_metrics import EvalArea, evaluated_frame, in_area
 from stages.evaluate.detections import TruthSequence, load_truth
-from stages.evaluate.tracking_metrics import MIN_IOU, NUM_RECALLS, FrameBoxes, evaluate_tracking
+from stages.evaluate.tracking_metrics import MIN_IOU, NUM_RECALLS, TrackedBoxes, evaluate_tracking
 from stages.geometry.boxes import iou_3d
 
 STAGE = "evaluate-tracking"
@@ -50,7 +50,7 @@ class TrackingEvalParams(StageParams):
 
 
 def scored_boxes(truth: TruthSequence, tracks: BoxSet, category: str, params: TrackingEvalParams
-                 ) -> tuple[FrameBoxes, FrameBoxes]:
+                 ) -> tuple[TrackedBoxes, TrackedBoxes]:
     """(true, tracker) boxes of one category and sequence that are scored, by the AP table's rule: true boxes
     outside the area or with fewer than ``min_points`` points of their real scan are ignored, and so is a
     tracker box that overlaps an ignored true box (3D IoU >= min_iou) and no scored one; tracker boxes
@@ -62,7 +62,7 @@ def scored_boxes(truth: TruthSequence, tracks: BoxSet, category: str, params: Tr
     track_keep = np.ones(len(tracks.frames), bool)
     for frame in np.unique(gt.frames):
         in_frame = np.flatnonzero(gt.frames == frame)
-        ignored = frame_boxes(gt.boxes[in_frame], gt.categories[in_frame], truth.points.get(int(frame), np.zeros((0, 3))),
+        ignored = evaluated_frame(gt.boxes[in_frame], gt.categories[in_frame], truth.points.get(int(frame), np.zeros((0, 3))),
                               np.zeros((0, 7)), np.zeros(0, dtype=str), np.zeros(0), area).gt_ignored
         gt_keep[in_frame] = ~ignored
         mine = np.flatnonzero(tracks.frames == frame)
@@ -72,8 +72,8 @@ def scored_boxes(truth: TruthSequence, tracks: BoxSet, category: str, params: Tr
             on_scored = (ious[:, ~ignored] >= params.min_iou).any(axis=1)
             track_keep[mine] = ~(on_ignored & ~on_scored)
     gt, tracks = gt.select(gt_keep), tracks.select(track_keep)
-    return (FrameBoxes.of(gt.frames, gt.track_ids, gt.boxes, gt.scores),
-            FrameBoxes.of(tracks.frames, tracks.track_ids, tracks.boxes, tracks.scores))
+    return (TrackedBoxes.of(gt.frames, gt.track_ids, gt.boxes, gt.scores),
+            TrackedBoxes.of(tracks.frames, tracks.track_ids, tracks.boxes, tracks.scores))
 
 
 def tracking_table(report: dict) -> str:

@@ -22,8 +22,9 @@ from pydantic import BaseModel, ConfigDict, ValidationError
 from schemas.forecasts import forecasts_arrays, shard_names
 from schemas.meta import ForecastsMeta
 from schemas.tables import spec_of
-from stages.core.datasets import POINTS_FILE, load_dataset
+from stages.core.datasets import load_dataset
 from stages.core.errors import InputError
+from stages.core.sequences import frame_numbers, points_table
 from stages.core.store import Artifact, ArtifactStore
 from stages.geometry.rangemap import unproject
 
@@ -109,7 +110,7 @@ def scan_source(store: ArtifactStore, ref: str) -> ScanSource:
         dataset, method = meta.dataset, meta.method
     elif artifact.stage == "dataset":
         for name, sequence in load_dataset(store, artifact.version).by_name().items():
-            frames = sequence.read_table("frames.parquet", columns=["frame"]).column("frame").to_pylist()
+            frames = frame_numbers(sequence).tolist()
             keys += [(name, frame, 0, frame) for frame in frames]
         dataset, method = artifact.version, None
     else:
@@ -134,12 +135,12 @@ def _forecast_points(artifact: Artifact) -> Iterator[tuple[tuple[str, int, int],
 def _real_points(store: ArtifactStore, artifact: Artifact) -> Iterator[tuple[tuple[str, int, int], np.ndarray]]:
     """(sequence, frame, 0) and points (K, 4) float32 x y z intensity of every real scan (empty ones too)."""
     for name, sequence in load_dataset(store, artifact.version).by_name().items():
-        table = sequence.read_table(POINTS_FILE, columns=["frame", "x", "y", "z", "intensity"])
+        table = points_table(sequence, columns=["frame", "x", "y", "z", "intensity"])
         frames = table.column("frame").to_numpy()
-        order = np.argsort(frames, kind="stable")  # the point order stages.core.shards reads
+        order = np.argsort(frames, kind="stable")  # the point order stages.core.sequences reads
         xyzi = np.stack([table.column(c).to_numpy() for c in ("x", "y", "z", "intensity")], 1)[order]
         frames = frames[order]
-        for frame in sorted(sequence.read_table("frames.parquet", columns=["frame"]).column("frame").to_pylist()):
+        for frame in frame_numbers(sequence).tolist():
             lo, hi = np.searchsorted(frames, frame), np.searchsorted(frames, frame, side="right")
             yield (name, int(frame), 0), xyzi[lo:hi].astype(np.float32)
 

@@ -12,10 +12,11 @@ from pathlib import Path
 import numpy as np
 
 from stages.core.errors import InputError
+from stages.core.kitti_tracklets import parse_tracklets
 from stages.geometry.poses import imu_poses_to_velo, oxts_to_poses
 from stages.ingest.oxts import read_imu_to_velo, read_kitti_timestamps, read_oxts_folder
 from stages.ingest.records import Boxes, SequenceReader, check_timestamps, numbered_files, read_bin_scan
-from stages.ingest.tracklets import parse_tracklets, tracklets_to_boxes
+from stages.ingest.tracklets import tracklets_to_boxes
 
 CALIB_IMU_TO_VELO = "calib_imu_to_velo.txt"
 TRACKLETS = "tracklet_labels.xml"

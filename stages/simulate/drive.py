@@ -12,6 +12,7 @@ from datetime import datetime, timedelta
 
 import numpy as np
 
+from stages.core.kitti_tracklets import Tracklet
 from stages.geometry.poses import (
     lat_to_scale,
     latlon_to_mercator,
@@ -21,7 +22,7 @@ from stages.geometry.poses import (
     velo_poses_to_imu,
 )
 from stages.simulate.config import SensorProfile, SimulateParams, drive_seed
-from stages.simulate.kitti_format import VELO_HEIGHT, Tracklet, t_velo_imu
+from stages.simulate.kitti_format import VELO_HEIGHT, t_velo_imu
 from stages.simulate.raycast import GROUND_HIT, Primitives, cast_scan, cylinders, ray_directions
 from stages.simulate.roads import plan_route
 from stages.simulate.scene import StaticScene, build_static_scene, car_primitives, cyclist_primitives

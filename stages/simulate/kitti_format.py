@@ -1,4 +1,5 @@
-"""Text and binary encodings of the KITTI raw layout: scans, timestamps, oxts packets, calibration, tracklets.
+"""Text and binary encodings of the KITTI raw layout: scans, timestamps, oxts packets, calibration (the
+tracklets' are in stages.core.kitti_tracklets, with their reader).
 
 Pure functions from arrays to bytes/strings; `writer.py` puts them on disk. The calibration is the one of
 KITTI's 2011_09_26 recordings (IMU 0.8 m below and 0.81 m behind the Velodyne), so simulated drives have the
@@ -7,7 +8,6 @@ same sensor rig geometry as real ones.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from datetime import datetime, timedelta
 
 import numpy as np
@@ -118,58 +118,3 @@ def format_oxts(fields: np.ndarray) -> str:
 def encode_scan(points: np.ndarray) -> bytes:
     """(N,4) x y z intensity -> the little-endian float32 bytes of a KITTI `.bin` scan."""
     return np.ascontiguousarray(points, dtype="<f4").tobytes()
-
-
-@dataclass(frozen=True)
-class Tracklet:
-    """One labelled object over consecutive frames, in the Velodyne frame of each frame (KITTI convention).
-
-    category: KITTI objectType; size (l, w, h) metres; first_frame; translation (n,3): box BOTTOM centre;
-    rotation (n,3): rx ry rz (rz = yaw); state (n,) 1 interpolated / 2 labelled keyframe; occlusion (n,)
-    0 visible, 1 partly, 2 largely occluded, 3 unknown; occlusion_fraction (n,); truncation (n,) with
-    respect to camera 0: 0 in image, 2 out of image, 99 behind it.
-    """
-
-    category: str
-    size: np.ndarray
-    first_frame: int
-    translation: np.ndarray
-    rotation: np.ndarray
-    state: np.ndarray
-    occlusion: np.ndarray
-    occlusion_fraction: np.ndarray
-    truncation: np.ndarray
-
-
-def format_tracklets(tracklets: list[Tracklet]) -> str:
-    """`tracklet_labels.xml` in KITTI's boost-serialization layout (class ids on first occurrences only)."""
-    out = ['<?xml version="1.0" encoding="UTF-8" standalone="yes" ?>', "<!DOCTYPE boost_serialization>",
-           '<boost_serialization signature="serialization::archive" version="9">',
-           '<tracklets class_id="0" tracking_level="0" version="0">',
-           f"\t<count>{len(tracklets)}</count>", "\t<item_version>1</item_version>"]
-    first_pose = True
-    for index, tr in enumerate(tracklets):
-        out.append('\t<item class_id="1" tracking_level="0" version="1">' if index == 0 else "\t<item>")
-        out += [f"\t\t<objectType>{tr.category}</objectType>", f"\t\t<h>{tr.size[2]:.6f}</h>",
-                f"\t\t<w>{tr.size[1]:.6f}</w>", f"\t\t<l>{tr.size[0]:.6f}</l>",
-                f"\t\t<first_frame>{tr.first_frame}</first_frame>"]
-        out.append('\t\t<poses class_id="2" tracking_level="0" version="0">' if index == 0 else "\t\t<poses>")
-        out += [f"\t\t\t<count>{len(tr.translation)}</count>", "\t\t\t<item_version>2</item_version>"]
-        for k in range(len(tr.translation)):
-            out.append('\t\t\t<item class_id="3" tracking_level="0" version="2">' if first_pose else "\t\t\t<item>")
-            first_pose = False
-            tx, ty, tz = tr.translation[k]
-            rx, ry, rz = tr.rotation[k]
-            out += [f"\t\t\t\t<tx>{tx:.6f}</tx>", f"\t\t\t\t<ty>{ty:.6f}</ty>", f"\t\t\t\t<tz>{tz:.6f}</tz>",
-                    f"\t\t\t\t<rx>{rx:.6f}</rx>", f"\t\t\t\t<ry>{ry:.6f}</ry>", f"\t\t\t\t<rz>{rz:.6f}</rz>",
-                    f"\t\t\t\t<state>{int(tr.state[k])}</state>",
-                    f"\t\t\t\t<occlusion>{int(tr.occlusion[k])}</occlusion>",
-                    "\t\t\t\t<occlusion_kf>-1</occlusion_kf>",
-                    f"\t\t\t\t<truncation>{int(tr.truncation[k])}</truncation>",
-                    f"\t\t\t\t<amt_occlusion>{tr.occlusion_fraction[k]:.4f}</amt_occlusion>",
-                    "\t\t\t\t<amt_occlusion_kf>-1</amt_occlusion_kf>",
-                    "\t\t\t\t<amt_border_l>0.0</amt_border_l>", "\t\t\t\t<amt_border_r>0.0</amt_border_r>",
-                    "\t\t\t\t<amt_border_kf>-1</amt_border_kf>", "\t\t\t</item>"]
-        out += ["\t\t</poses>", "\t\t<finished>1</finished>", "\t</item>"]
-    out += ["</tracklets>", "</boost_serialization>"]
-    return "\n".join(out) + "\n"

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from stages.core.errors import InputError
+from stages.core.kitti_tracklets import format_tracklets
 from stages.simulate.config import SimulateParams
 from stages.simulate.drive import Drive, simulate_drive
 from stages.simulate.kitti_format import (
@@ -35,7 +36,6 @@ from stages.simulate.kitti_format import (
     encode_scan,
     format_oxts,
     format_timestamps,
-    format_tracklets,
 )
 
 RECORD_NAME = "SIMULATION.json"

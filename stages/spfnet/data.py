@@ -18,6 +18,7 @@ import pyarrow as pa
 from schemas.tables import frames_arrays
 from stages.core.datasets import DatasetView
 from stages.core.errors import InputError
+from stages.core.sequences import frames_table, points_table
 from stages.core.store import Artifact
 from stages.core.windows import Window, find_windows
 from stages.spfnet.config import ModelConfig, WindowConfig
@@ -104,8 +105,8 @@ def sequence_arrays(name: str, frames_table: pa.Table, points_table: pa.Table) -
 
 def read_sequence(artifact: Artifact) -> SequenceArrays:
     """Range maps, masks and raw scans of one ingested sequence artifact."""
-    frames = artifact.read_table("frames.parquet")
-    points = artifact.read_table("points.parquet", columns=["frame", "x", "y", "z"])
+    frames = frames_table(artifact)
+    points = points_table(artifact, columns=["frame", "x", "y", "z"])
     if frames.num_rows == 0:
         raise InputError(f"sequence artifact {artifact.version}: frames.parquet has no rows")
     name = frames.column("sequence")[0].as_py()

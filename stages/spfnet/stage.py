@@ -28,6 +28,7 @@ from stages.core.code_identity import code_identity
 from stages.core.compute import DaskParams, torch_device
 from stages.core.datasets import DatasetView, load_dataset
 from stages.core.errors import InputError
+from stages.core.sequences import points_table, read_frames_slice
 from stages.core.shards import Shard, plan_shards, shard_frame_rows, write_shard_tables
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
 from stages.geometry.rangemap import project
@@ -155,12 +156,10 @@ def forecast_shard(store: ArtifactStore, params: ScanForecastParams, model_versi
     trained = _cached_model(store.uri, model_version, device)
     window = trained.params.window.model_copy(update={"stride": params.stride})
     sequence = store.get(shard.sequence_version)
-    frames_table = _frames_slice(sequence, shard)
-    lo, hi = frames_table.column("frame")[0].as_py(), frames_table.column("frame")[-1].as_py()
-    points_table = sequence.read_table(
-        "points.parquet", columns=["frame", "x", "y", "z"], filters=[("frame", ">=", lo), ("frame", "<=", hi)]
-    )
-    arrays = sequence_arrays(shard.windows[0].sequence, frames_table, points_table)
+    frames = read_frames_slice(sequence, *shard_frame_rows(shard))
+    lo, hi = frames.column("frame")[0].as_py(), frames.column("frame")[-1].as_py()
+    points = points_table(sequence, columns=["frame", "x", "y", "z"], filters=[("frame", ">=", lo), ("frame", "<=", hi)])
+    arrays = sequence_arrays(shard.windows[0].sequence, frames, points)
     ego = shard_ego(store, trained, shard, arrays) if trained.params.model.output == "ego-residual" else None
     windows = WindowSet([arrays], window, params.stride, ego)
     if len(windows) != len(shard.windows):
@@ -185,14 +184,6 @@ def forecast_shard(store: ArtifactStore, params: ScanForecastParams, model_versi
         np.concatenate(ranges).reshape(-1, trained.spec.height, trained.spec.width),
         np.concatenate(masks).reshape(-1, trained.spec.height, trained.spec.width),
     )
-
-
-def _frames_slice(sequence: Artifact, shard: Shard) -> pa.Table:
-    """The frames rows (sorted by frame) that the shard's windows cover."""
-    first, last = shard_frame_rows(shard)
-    frames = np.sort(sequence.read_table("frames.parquet", columns=["frame"]).column("frame").to_numpy())
-    filters = [("frame", ">=", int(frames[first])), ("frame", "<=", int(frames[last]))]
-    return sequence.read_table("frames.parquet", filters=filters).sort_by("frame")
 
 
 def run_forecast(store: ArtifactStore, params: ScanForecastParams, model_version: str, dataset_version: str) -> Artifact:
