@@ -5,7 +5,10 @@ test appends its record (tests/conftest.py: resident MB of the pytest process af
 and the largest peak of any process the session started so far). Reports the peaks of the pytest
 process and of its children, the tests after which the pytest process had grown most (what a test
 left resident: module fixtures, caches), and the tests during which the children's peak rose (the test
-whose subprocess was the largest so far). The load average is recorded before and after.
+whose subprocess was the largest so far). A sampler also sums the resident memory of the pytest process
+and all its live descendants (Dask workers, torchrun ranks, CLI subprocesses) every quarter second: the
+suite's peak at one moment (an upper bound: pages shared between processes count once per process) and
+the test that was running then. The load average is recorded before and after.
 
 Usage: python benchmarks/suite_memory.py [--top 15] [-- pytest arguments, e.g. tests/test_x.py]
 Writes JSON to stdout and to benchmarks/results/suite_memory.json.
@@ -20,19 +23,59 @@ import platform
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
+
+import psutil
 
 RESULTS = Path(__file__).resolve().parent / "results" / "suite_memory.json"
 REPO = Path(__file__).resolve().parents[1]
 
 
-def run_suite(pytest_args: list[str], record: Path) -> tuple[int, float]:
-    """Run the suite with the per-test record written to ``record``: (exit code, wall seconds)."""
+def tree_rss_mb(root: psutil.Process) -> float:
+    """Resident MB of ``root`` and its live descendants, summed."""
+    total = 0
+    for process in [root, *root.children(recursive=True)]:
+        try:
+            total += process.memory_info().rss
+        except psutil.Error:
+            continue
+    return total / 2**20
+
+
+class TreeSampler(threading.Thread):
+    """Samples ``tree_rss_mb`` of a process every ``period`` seconds until stopped; keeps the peak and how
+    many per-test records ``record`` held then (the running test is the next one)."""
+
+    def __init__(self, pid: int, record: Path, period: float = 0.25) -> None:
+        super().__init__(daemon=True)
+        self.root, self.record, self.period = psutil.Process(pid), record, period
+        self.peak_mb, self.tests_done_at_peak = 0.0, 0
+        self.done = threading.Event()
+
+    def run(self) -> None:
+        while not self.done.wait(self.period):
+            try:
+                total = tree_rss_mb(self.root)
+            except psutil.Error:
+                return
+            if total > self.peak_mb:
+                self.peak_mb = total
+                self.tests_done_at_peak = len(self.record.read_text().splitlines()) if self.record.exists() else 0
+
+
+def run_suite(pytest_args: list[str], record: Path) -> tuple[int, float, TreeSampler]:
+    """Run the suite with the per-test record written to ``record``: (exit code, wall seconds, sampler)."""
     env = {**os.environ, "SPF2_TEST_MEMORY": str(record)}
     start = time.perf_counter()
-    done = subprocess.run([sys.executable, "-m", "pytest", "-q", *pytest_args], cwd=REPO, env=env, check=False)
-    return done.returncode, time.perf_counter() - start
+    suite = subprocess.Popen([sys.executable, "-m", "pytest", "-q", *pytest_args], cwd=REPO, env=env)
+    sampler = TreeSampler(suite.pid, record)
+    sampler.start()
+    code = suite.wait()
+    sampler.done.set()
+    sampler.join()
+    return code, time.perf_counter() - start, sampler
 
 
 def ranked(records: list[dict], top: int) -> dict[str, list[dict]]:
@@ -56,8 +99,9 @@ def main() -> None:
     load_before = os.getloadavg()
     with tempfile.TemporaryDirectory() as folder:
         record = Path(folder) / "memory.jsonl"
-        code, wall = run_suite(pytest_args, record)
+        code, wall, sampler = run_suite(pytest_args, record)
         records = [json.loads(line) for line in record.read_text().splitlines()] if record.exists() else []
+    at_peak = sampler.tests_done_at_peak
     result = {
         "machine": f"{platform.node()}, {os.cpu_count()} cores",
         "pytest_args": pytest_args,
@@ -68,6 +112,8 @@ def main() -> None:
         "load_average_after": os.getloadavg(),
         "pytest_process_peak_mb": max((r["peak_mb"] for r in records), default=None),
         "children_peak_mb": max((r["children_peak_mb"] for r in records), default=None),
+        "process_tree_peak_mb": round(sampler.peak_mb, 1),
+        "running_at_tree_peak": records[at_peak]["test"] if at_peak < len(records) else "session teardown",
         **ranked(records, args.top),
     }
     RESULTS.parent.mkdir(exist_ok=True)

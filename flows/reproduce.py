@@ -44,6 +44,7 @@ from schemas.meta import ModelMeta
 from stages.baselines.methods import LABELS, METHODS
 from stages.core.config import DEFAULT_STORE, StageParams, pick_preset
 from stages.core.config_files import config_yaml
+from stages.core.errors import InputError
 from stages.core.store import ArtifactStore
 from stages.core.threads import ThreadCounts, apply_threads
 from stages.detect.config import FinetuneParams, TrainDetectorParams
@@ -54,6 +55,7 @@ from stages.evaluate.seeds_report import SeedsReportParams
 from stages.evaluate.summary_report import SummaryParams
 from stages.evaluate.tracking_report import TrackingEvalParams
 from stages.geometry.rangemap import get_preset as range_preset
+from stages.ingest.stage import Source
 from stages.simulate.config import SimulateParams, preset_params
 from stages.simulate.stage import raw_drives_dir
 from stages.spfnet.config import TrainParams
@@ -142,6 +144,10 @@ class ReproduceConfig(StageParams):
     clustering_forecasters: tuple[str, ...] | None = None
     """With a learned headline detector, the scan forecasters (labels, e.g. ``SPFNet``) whose clustering
     rows are kept too (None: all)."""
+    source: Source = "kitti-raw"
+    """Raw format of the drives (stages.ingest): ``kitti-raw`` (simulated when no folder is given) or
+    ``nuscenes`` from a folder. ``kitti-odometry`` and ``folder`` carry no boxes, which the detector and the
+    tracking and trajectory tables need: the flows refuse them up front (:func:`check_source`)."""
 
     @field_validator("baselines")
     @classmethod
@@ -288,7 +294,8 @@ class RunSetting(NamedTuple):
     config: ReproduceConfig
     store: str
     raw: str
-    """The KITTI raw drives: the folder given, or the store's folder of the simulate preset's drives."""
+    """The drives (``config.source``'s format): the folder given, or the store's folder of the simulate preset's
+    KITTI raw drives."""
     simulated: bool
     """No folder was given: the drives are the simulate preset's, simulated into ``raw`` first."""
     report_dir: str
@@ -307,10 +314,29 @@ def resolve_setting(
     starts); a cached rerun (``builds=False``) computes nothing, so it skips them and the torch and numba
     imports they need (about 3 s of a rerun's start)."""
     config = config or pick_preset(PRESETS, preset, "reproduce")
+    check_source(config.source, raw_dir)
     if builds and config.threads is not None:
         apply_threads(config.threads)
     raw = raw_dir or raw_drives_dir(store, config.simulate)
     return RunSetting(preset, config, store, raw, raw_dir is None, os.path.join(out_dir, preset + suffix))
+
+
+LABELLED_SOURCES = ("kitti-raw", "nuscenes")
+"""Raw formats whose drives carry ground-truth boxes (tracklets, annotations): the ones a flow can score."""
+
+
+def check_source(source: str, raw_dir: str | None) -> None:
+    """InputError, before any work, when a flow cannot run on drives of ``source`` in ``raw_dir``: only KITTI
+    raw drives are simulated, and a source without boxes leaves nothing to detect, track or score."""
+    if source == "kitti-raw":
+        return
+    if raw_dir is None:
+        raise InputError(f"--source {source}: give --raw-dir, the folder of its drives (only KITTI raw drives are "
+                         "simulated)")
+    if source not in LABELLED_SOURCES:
+        raise InputError(f"--source {source}: the drives in {raw_dir} have no ground-truth boxes ({source} carries "
+                         "none), and the flow detects, tracks and scores boxes; forecast them without labels with "
+                         f"`spf2 ingest --source {source}`, `spf2 train` and `spf2 forecast`")
 
 
 def run_pipeline(
@@ -324,7 +350,7 @@ def run_pipeline(
     config, store, report_dir = run.config, run.store, run.report_dir
     if run.simulated:
         call(simulate_task, config.simulate_params(), run.raw, address)
-    dataset = call(ingest_task, store, run.raw, config.range_map, address)
+    dataset = call(ingest_task, store, run.raw, config.source, config.range_map, address)
     train_set, test_set = call(split_task, store, dataset, config.test_sequences)
     all_params = config.all_train_params()
     torch_threads = config.threads.torch if config.threads else None

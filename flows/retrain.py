@@ -81,11 +81,14 @@ def retrain_pipeline(
     config, store, raw, report_dir = run.config, run.store, run.raw, run.report_dir
     alias = alias or production_alias(run.preset)
     count = labelled_count(config, labelled)
+    if add_drives and config.source != "kitti-raw":
+        raise InputError(f"--add-drives: only KITTI raw drives are simulated; put the new {config.source} drives "
+                         "into --raw-dir and run again")
     sim = config.simulate_params()
     sim = sim.model_copy(update={"drives": drive_count(raw, sim.date, at_least=sim.drives, add=add_drives)})
     if add_drives or not os.path.isdir(raw):
         call(simulate_task, sim, raw, address)
-    dataset = call(ingest_task, store, raw, config.range_map, address)
+    dataset = call(ingest_task, store, raw, config.source, config.range_map, address)
     train_set, test_set = call(split_task, store, dataset, config.test_sequences)
     (labelled_set,), _ = call(subsets_task, store, dataset, config.test_sequences, (count,))
     pretrained = pretrained_detector(config, store, labelled_set, nproc, call)

@@ -135,7 +135,7 @@ def scaling_pipeline(
     window = config.train_params().window
     if run.simulated:
         call(simulate_task, sim, raw, address)
-    dataset = call(ingest_task, store, raw, config.range_map, address)
+    dataset = call(ingest_task, store, raw, config.source, config.range_map, address)
     subsets, test_set = call(subsets_task, store, dataset, config.test_sequences, (labelled, *sizes))
     sets = StudySets(sizes, subsets[1:], subsets[0], test_set)
     identity = call(baseline_task, store, "identity", window.past, window.future, test_set, address)

@@ -181,10 +181,11 @@ def simulate_task(params: SimulateParams, raw_dir: str, dask_address: str | None
     return raw_dir
 
 
-@runs_as(lambda a: f"{os.path.basename(a['raw_dir'].rstrip('/'))} as {a['range_map']}", retried=True)
-def ingest_task(store_uri: str, raw_dir: str, range_map: str, dask_address: str | None) -> str:
-    """The dataset of the KITTI raw drives in ``raw_dir``, projected with range-map preset ``range_map``."""
-    params = IngestParams(source="kitti-raw", path=raw_dir, preset=range_map, dask_address=dask_address)
+@runs_as(lambda a: f"{os.path.basename(a['raw_dir'].rstrip('/'))} ({a['source']}) as {a['range_map']}", retried=True)
+def ingest_task(store_uri: str, raw_dir: str, source: str, range_map: str, dask_address: str | None) -> str:
+    """The dataset of the drives in ``raw_dir`` (raw format ``source``), projected with range-map preset
+    ``range_map``."""
+    params = IngestParams(source=source, path=raw_dir, preset=range_map, dask_address=dask_address)
     return run_ingest(ArtifactStore(store_uri), params).version
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 from flow_config import SMALL
 from pydantic import ValidationError
+from spf2_cli import one_line_error, run_spf2
 
 from flows import PRESET_NAMES
 from flows.reproduce import PRESETS, ReproduceConfig
@@ -45,3 +46,46 @@ def test_tiny_runs_all_of_spf2_and_tiny_clustering_differs_only_in_the_detector(
     shared = {k: v for k, v in tiny.model_dump().items() if k not in ("detector_preset", "finetune", "detection_eval")}
     assert shared == {k: v for k, v in clustering.model_dump().items() if k not in ("detector_preset", "finetune", "detection_eval")}
     assert PRESETS["bench"].detector_preset is None  # bench judges scan forecasts; clustering rows only
+
+
+ODOMETRY_SCANS = "kitti_odometry_scans"
+"""Six real HDL-64E scans with no poses and no boxes (../shared/fixtures/real)."""
+
+
+NO_BOXES = ("error: --source {source}: the drives in {raw} have no ground-truth boxes ({source} carries none), and "
+            "the flow detects, tracks and scores boxes; forecast them without labels with `spf2 ingest --source "
+            "{source}`, `spf2 train` and `spf2 forecast`")
+NO_FOLDER = "error: --source {source}: give --raw-dir, the folder of its drives (only KITTI raw drives are simulated)"
+
+
+@pytest.mark.parametrize(("command", "source", "folder_given", "message"), [
+    (("reproduce",), "kitti-odometry", True, NO_BOXES),
+    (("scaling", "--drives", "1"), "folder", True, NO_BOXES),
+    (("retrain",), "kitti-odometry", True, NO_BOXES),
+    (("reproduce",), "nuscenes", False, NO_FOLDER),
+])
+def test_every_flow_takes_a_source_and_refuses_one_without_boxes_before_any_work(
+    command, source, folder_given, message, real_fixtures, tmp_path
+):
+    raw = str(real_fixtures / ODOMETRY_SCANS)
+    store = tmp_path / "store"
+    result = run_spf2(*command, "--source", source, *(["--raw-dir", raw] if folder_given else []),
+                      "--store", str(store), "--out", str(tmp_path / "reports"))
+    assert one_line_error(result) == message.format(source=source, raw=raw)
+    assert not store.exists()
+
+
+def test_new_drives_are_simulated_only_as_kitti_raw(real_fixtures, tmp_path):
+    """nuScenes drives pass the source check; --add-drives is refused for them before anything is read."""
+    store = tmp_path / "store"
+    result = run_spf2("retrain", "--source", "nuscenes", "--raw-dir", str(real_fixtures / "lyft_nuscenes_schema"),
+                      "--add-drives", "1", "--store", str(store), "--out", str(tmp_path / "reports"))
+    assert one_line_error(result) == ("error: --add-drives: only KITTI raw drives are simulated; put the new nuscenes "
+                                      "drives into --raw-dir and run again")
+    assert not store.exists()
+
+
+def test_a_source_is_a_field_of_the_config():
+    assert {config.source for config in PRESETS.values()} == {"kitti-raw"}
+    with pytest.raises(ValidationError, match="Input should be 'kitti-raw', 'kitti-odometry', 'nuscenes' or 'folder'"):
+        ReproduceConfig(**{**SMALL.model_dump(), "source": "kitti"})

@@ -72,7 +72,7 @@ def test_retraining_promotes_a_pipeline_and_refits_the_detector_for_a_new_spfnet
     assert history[1].reason == second["reason"] and f"SPFNet {new['spfnet']}" in history[1].reason
     shown = run_spf2("artifacts", "alias", "production-small", "--history", "--store", store_uri)
     assert shown.returncode == 0, shown.stderr
-    assert [line.split("  ")[2] for line in shown.stdout.splitlines()] == [
+    assert [line.split()[2] for line in shown.stdout.splitlines()] == [
         f"pipeline/{first['candidate']}", f"pipeline/{second['production']}"]
     assert len(store.ls("ingest")) == SMALL.drives + 1
 

@@ -14,7 +14,10 @@ from stages.core.config import DEFAULT_STORE
 PRESET = typer.Option(None, help=f"End-to-end setting: {', '.join(PRESET_NAMES)} (flows.reproduce.PRESETS; "
                                  f"default {DEFAULT_PRESET}, or the --config file's).")
 STORE = typer.Option(DEFAULT_STORE, help="Artifact store root (any fsspec URI).")
-RAW_DIR = typer.Option(None, help="KITTI raw drives to use as they are; default: simulate into <store>/_raw/<preset>.")
+RAW_DIR = typer.Option(None, help="Drives to use as they are (--source's format); default: simulate KITTI raw drives "
+                                  "into <store>/_raw/<preset>.")
+SOURCE = typer.Option(None, help="Raw format of --raw-dir: kitti-raw (default) or nuscenes; kitti-odometry and "
+                                 "folder carry no boxes and are refused (use spf2 ingest / train / forecast).")
 OUT = typer.Option(DEFAULT_REPORTS, help="Folder for the human-readable reports.")
 NPROC = typer.Option(1, help="Training processes (torchrun).")
 DASK_ADDRESS = typer.Option(None, help="Dask scheduler address; default: a LocalCluster.")
@@ -26,6 +29,7 @@ def register(app: typer.Typer) -> None:
         preset: str | None = PRESET,
         store: str = STORE,
         raw_dir: str = RAW_DIR,
+        source: str | None = SOURCE,
         out: str = OUT,
         nproc: int = NPROC,
         dask_address: str = DASK_ADDRESS,
@@ -38,7 +42,8 @@ def register(app: typer.Typer) -> None:
         """Simulate, ingest, train, forecast, run baselines and evaluate; prints the report folder last."""
         from flows.reproduce import reproduce_or_reuse
 
-        name, config = resolve("reproduce", preset, config_file, overrides, {"--seeds": ("seeds", seeds)}, DEFAULT_PRESET)
+        name, config = resolve("reproduce", preset, config_file, overrides, {"--seeds": ("seeds", seeds), "--source": ("source", source)},
+                               DEFAULT_PRESET)
         summary = reproduce_or_reuse(
             preset=name, config=config, store=store, raw_dir=raw_dir, out_dir=out, nproc=nproc,
             dask_address=dask_address,
@@ -57,6 +62,7 @@ def register(app: typer.Typer) -> None:
                        "from them; default: the smallest size."),
         store: str = STORE,
         raw_dir: str = RAW_DIR,
+        source: str | None = SOURCE,
         out: str = OUT,
         nproc: int = NPROC,
         dask_address: str = DASK_ADDRESS,
@@ -73,7 +79,8 @@ def register(app: typer.Typer) -> None:
             sizes = tuple(int(n) for n in drives.split(","))
         except ValueError:
             raise InputError(f"--drives: expected comma-separated drive counts such as 2,3, got {drives!r}") from None
-        name, config = resolve("reproduce", preset, config_file, overrides, default=DEFAULT_PRESET)
+        name, config = resolve("reproduce", preset, config_file, overrides, {"--source": ("source", source)},
+                               DEFAULT_PRESET)
         study = scaling_or_reuse(preset=name, drives=sizes, config=config, store=store, raw_dir=raw_dir, out_dir=out,
                                  nproc=nproc, dask_address=dask_address, seeds=seeds, labelled_drives=labelled_drives)
         with open(os.path.join(str(study["report_dir"]), FRONT_PAGE)) as page:
@@ -85,6 +92,7 @@ def register(app: typer.Typer) -> None:
         preset: str | None = PRESET,
         store: str = STORE,
         raw_dir: str = RAW_DIR,
+        source: str | None = SOURCE,
         add_drives: int = typer.Option(0, help="Simulate this many new drives first (simulated data only)."),
         alias: str = typer.Option(None, help="Alias moved to the new pipeline when the promotion rule says so; "
                                              "default: production-<preset>."),
@@ -103,7 +111,8 @@ def register(app: typer.Typer) -> None:
         the rule (held-out CD and SPF2 AADE) says so; prints the decision."""
         from flows.retrain import retrain_or_reuse
 
-        name, config = resolve("reproduce", preset, config_file, overrides, default=DEFAULT_PRESET)
+        name, config = resolve("reproduce", preset, config_file, overrides, {"--source": ("source", source)},
+                               DEFAULT_PRESET)
         parameters = {"preset": name, "config": config, "store": store, "raw_dir": raw_dir, "add_drives": add_drives,
                       "alias": alias, "out_dir": out, "nproc": nproc, "dask_address": dask_address,
                       "labelled_drives": labelled_drives}
