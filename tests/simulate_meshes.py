@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import open3d as o3d
 
-from stages.simulate.raycast import Primitives
+from stages.simulate.raycast import BOX, CYLINDER, Primitives
 
 
 def primitive_mesh(prims: Primitives) -> o3d.geometry.TriangleMesh:
@@ -29,6 +29,18 @@ def primitive_mesh(prims: Primitives) -> o3d.geometry.TriangleMesh:
                                                  + [0, 0, prims.ground_z])
     ground.triangles = o3d.utility.Vector3iVector(np.array([[0, 1, 2], [0, 2, 3]]))
     return mesh + ground
+
+
+def primitives_near(prims: Primitives, origin: np.ndarray, reach: float) -> Primitives:
+    """The primitives whose bounding sphere comes within ``reach`` metres of ``origin`` (3,): all a ray of at
+    most that length from there can hit. Meshing a whole world instead (spheres of 28.8k triangles each)
+    holds gigabytes in open3d's distance queries."""
+    p = prims.params
+    centres = np.where((prims.kinds == CYLINDER)[:, None], np.c_[p[:, :2], 0.5 * (p[:, 2] + p[:, 3])], p[:, :3])
+    bounds = np.select([prims.kinds == BOX, prims.kinds == CYLINDER],
+                       [np.linalg.norm(p[:, 3:6], axis=1), np.hypot(p[:, 4], 0.5 * (p[:, 3] - p[:, 2]))], p[:, 3])
+    keep = np.linalg.norm(centres - origin, axis=1) - bounds <= reach
+    return Primitives(prims.kinds[keep], p[keep], prims.reflectivity[keep], prims.ground_z, prims.ground_reflectivity)
 
 
 def open3d_ranges(prims: Primitives, origin: np.ndarray, world_dirs: np.ndarray) -> np.ndarray:

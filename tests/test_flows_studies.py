@@ -52,9 +52,10 @@ def test_retraining_promotes_a_pipeline_and_refits_the_detector_for_a_new_spfnet
     assert new["real_detector"] == old["real_detector"]  # pretrained once, on the labelled drives
     assert new["forecast_detector"] != old["forecast_detector"]  # re-fine-tuned on the new model's forecasts
     assert finetuned(store) == {old["forecast_detector"], new["forecast_detector"]}
-    pretrained, tuned_on = store.get(new["forecast_detector"]).inputs
-    assert pretrained == new["real_detector"]
-    assert store.get(tuned_on).inputs == [new["spfnet"], second["labelled_dataset"]]  # its forecasts of the labelled drives
+    inputs = store.get(new["forecast_detector"]).inputs  # a manifest lists its inputs sorted
+    assert len(inputs) == 2 and new["real_detector"] in inputs
+    (tuned_on,) = set(inputs) - {new["real_detector"]}
+    assert set(store.get(tuned_on).inputs) == {new["spfnet"], second["labelled_dataset"]}  # its forecasts of them
     rule_says = PROMOTION_RULE.decide(
         second["candidate"], PipelineScores(cd=second["candidate_cd"], aade=second["candidate_aade"],
                                             afde=second["candidate_afde"]),

@@ -148,7 +148,7 @@ def test_served_retrain_runs_on_its_schedule_with_its_artifact_and_alias_history
     names = {task.name for task in tasks}
     assert f"promote[production-small: candidate {decision['candidate'][:8]}]" in names
     assert any(name.startswith("train[tiny on dataset ") for name in names), names
-    assert any(name.startswith("ingest[tiny as tiny-32x512]") for name in names), names
+    assert any(name.startswith("ingest[tiny (kitti-raw) as tiny-32x512]") for name in names), names
     assert any(entry.name.startswith("stages.") for entry in logs), {entry.name for entry in logs}
 
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import open3d as o3d
 import pytest
-from simulate_meshes import open3d_scene
+from simulate_meshes import open3d_scene, primitives_near
 
 from stages.core.kitti_calib import parse_calib_file
 from stages.core.kitti_tracklets import parse_tracklets
@@ -194,11 +194,12 @@ def _inside(xyz: np.ndarray, box: np.ndarray, margin: float) -> np.ndarray:
 
 @pytest.mark.parametrize("frame", [0, FRAMES - 1])
 def test_points_lie_on_surfaces_and_nothing_nearer_on_their_rays(written, frame):
-    _, drive, _, reader = written
+    params, drive, _, reader = written
     points = reader.read_points(frame)[:, :3].astype(np.float64)
     truth_pose = drive.world.velo_poses[frame]
     world_pts = points @ truth_pose[:3, :3].T + truth_pose[:3, 3]
-    scene = open3d_scene(scene_primitives(drive.world, frame)[0])
+    reach = params.sensor.max_range  # no point lies farther, so no nearer surface on its ray either
+    scene = open3d_scene(primitives_near(scene_primitives(drive.world, frame)[0], truth_pose[:3, 3], reach))
     distance = scene.compute_distance(o3d.core.Tensor(world_pts.astype(np.float32))).numpy()
     assert distance.max() < 5e-3, "a point off every surface"
     origin = truth_pose[:3, 3]
