@@ -35,23 +35,11 @@ from pathlib import Path
 from typing import Any
 
 import psutil
+from stage_times import tree_cpu_seconds
 
 RESULTS = Path(__file__).resolve().parent / "results"
 REPO = Path(__file__).resolve().parent.parent
 CASES = ("plain", "prefect")
-
-
-def tree_cpu_seconds() -> float:
-    """User + system CPU seconds of this process, its finished children and its live descendants."""
-    me = psutil.Process()
-    total = sum(me.cpu_times()[:4])
-    for child in me.children(recursive=True):
-        try:
-            times = child.cpu_times()
-        except psutil.NoSuchProcess:
-            continue
-        total += times.user + times.system
-    return total
 
 
 def run_config(preset: str, epochs: int | None):
