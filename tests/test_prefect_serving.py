@@ -213,8 +213,8 @@ def test_task_runs_are_named_by_stage_and_what_they_work_on_and_storage_tasks_re
     }) == f"detect[clustering on forecast {forecasts[:8]}]"
     ingest = prefect_task(ingest_task)
     assert ingest.task_run_name(parameters={"store_uri": str(tmp_path), "raw_dir": "/data/_raw/tiny/",
-                                            "range_map": "tiny-32x512", "dask_address": None}) == (
-        "ingest[tiny as tiny-32x512]")
+                                            "source": "kitti-raw", "range_map": "tiny-32x512",
+                                            "dask_address": None}) == "ingest[tiny (kitti-raw) as tiny-32x512]"
     assert ingest.retries == 2 and ingest.retry_condition_fn is retried_unless_bad_input
     assert retried_unless_bad_input(ingest, None, Failed(data=OSError("connection reset")))
     assert not retried_unless_bad_input(ingest, None, Failed(data=InputError("no such drive")))
