@@ -81,12 +81,12 @@ def retrain_pipeline(
     config, store, raw, report_dir = run.config, run.store, run.raw, run.report_dir
     alias = alias or production_alias(run.preset)
     count = labelled_count(config, labelled)
-    if add_drives and config.source != "kitti-raw":
-        raise InputError(f"--add-drives: only KITTI raw drives are simulated; put the new {config.source} drives "
-                         "into --raw-dir and run again")
+    if add_drives and not run.simulated:
+        raise InputError(f"--add-drives: only the store's simulated drives grow by simulation; put the new drives into "
+                         f"{raw} and run again (a folder given with --raw-dir is only read)")
     sim = config.simulate_params()
     sim = sim.model_copy(update={"drives": drive_count(raw, sim.date, at_least=sim.drives, add=add_drives)})
-    if add_drives or not os.path.isdir(raw):
+    if run.simulated and (add_drives or not os.path.isdir(raw)):
         call(simulate_task, sim, raw, address)
     dataset = call(ingest_task, store, raw, config.source, config.range_map, address)
     train_set, test_set = call(split_task, store, dataset, config.test_sequences)

@@ -75,14 +75,17 @@ def test_every_flow_takes_a_source_and_refuses_one_without_boxes_before_any_work
     assert not store.exists()
 
 
-def test_new_drives_are_simulated_only_as_kitti_raw(real_fixtures, tmp_path):
-    """nuScenes drives pass the source check; --add-drives is refused for them before anything is read."""
-    store = tmp_path / "store"
-    result = run_spf2("retrain", "--source", "nuscenes", "--raw-dir", str(real_fixtures / "lyft_nuscenes_schema"),
-                      "--add-drives", "1", "--store", str(store), "--out", str(tmp_path / "reports"))
-    assert one_line_error(result) == ("error: --add-drives: only KITTI raw drives are simulated; put the new nuscenes "
-                                      "drives into --raw-dir and run again")
-    assert not store.exists()
+@pytest.mark.parametrize("source", ["nuscenes", "kitti-raw"])
+def test_new_drives_are_simulated_only_into_the_stores_folder(source, real_fixtures, tmp_path):
+    """A folder given with --raw-dir is only read: --add-drives is refused before anything is read or written."""
+    store, raw = tmp_path / "store", real_fixtures / "lyft_nuscenes_schema"
+    before = sorted(p.name for p in raw.rglob("*"))
+    result = run_spf2("retrain", "--source", source, "--raw-dir", str(raw), "--add-drives", "1", "--store", str(store),
+                      "--out", str(tmp_path / "reports"))
+    assert one_line_error(result) == (f"error: --add-drives: only the store's simulated drives grow by simulation; put "
+                                      f"the new drives into {raw} and run again (a folder given with --raw-dir is only "
+                                      "read)")
+    assert not store.exists() and sorted(p.name for p in raw.rglob("*")) == before
 
 
 def test_a_source_is_a_field_of_the_config():
