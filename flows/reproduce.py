@@ -55,6 +55,7 @@ from stages.evaluate.seeds_report import SeedsReportParams
 from stages.evaluate.summary_report import SummaryParams
 from stages.evaluate.tracking_report import TrackingEvalParams
 from stages.geometry.rangemap import get_preset as range_preset
+from stages.ingest.discover import SOURCES_WITH_BOXES
 from stages.ingest.stage import Source
 from stages.simulate.config import SimulateParams, preset_params
 from stages.simulate.stage import raw_drives_dir
@@ -321,10 +322,6 @@ def resolve_setting(
     return RunSetting(preset, config, store, raw, raw_dir is None, os.path.join(out_dir, preset + suffix))
 
 
-LABELLED_SOURCES = ("kitti-raw", "nuscenes")
-"""Raw formats whose drives carry ground-truth boxes (tracklets, annotations): the ones a flow can score."""
-
-
 def check_source(source: str, raw_dir: str | None) -> None:
     """InputError, before any work, when a flow cannot run on drives of ``source`` in ``raw_dir``: only KITTI
     raw drives are simulated, and a source without boxes leaves nothing to detect, track or score."""
@@ -333,7 +330,7 @@ def check_source(source: str, raw_dir: str | None) -> None:
     if raw_dir is None:
         raise InputError(f"--source {source}: give --raw-dir, the folder of its drives (only KITTI raw drives are "
                          "simulated)")
-    if source not in LABELLED_SOURCES:
+    if source not in SOURCES_WITH_BOXES:
         raise InputError(f"--source {source}: the drives in {raw_dir} have no ground-truth boxes ({source} carries "
                          "none), and the flow detects, tracks and scores boxes; forecast them without labels with "
                          f"`spf2 ingest --source {source}`, `spf2 train` and `spf2 forecast`")

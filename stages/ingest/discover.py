@@ -19,6 +19,9 @@ DISCOVERERS: dict[str, Callable[[Path], list[SequenceReader]]] = {
     "folder": discover_folder,
 }
 """Source name -> function listing that source's sequences under a root folder."""
+SOURCES_WITH_BOXES = ("kitti-raw", "nuscenes")
+"""The sources whose readers return ground-truth boxes (KITTI raw tracklets, nuScenes annotations); the others
+(KITTI odometry, a folder of scans) carry none."""
 
 
 def discover(source: str, path: str | Path) -> list[SequenceReader]:
