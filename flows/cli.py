@@ -33,6 +33,7 @@ from flows.commands import (
     evaluate_trajectories,
     exchange,
     forecast,
+    graph,
     ingest,
     presets,
     reproduce,
@@ -117,7 +118,8 @@ app = typer.Typer(
 )
 evaluate_app = typer.Typer(help="Score forecasts: scans (CD, EMD), trajectories (AADE, AFDE) and tracks (MOTA, sAMOTA).", no_args_is_help=True)
 
-for module in (artifacts, simulate, ingest, train, forecast, baseline, detect, track, exchange, reproduce, presets):
+for module in (artifacts, simulate, ingest, train, forecast, baseline, detect, track, exchange, reproduce, graph,
+               presets):
     module.register(app)
 for module in (evaluate_scans, evaluate_trajectories, evaluate_tracking, evaluate_detections):
     module.register(evaluate_app)

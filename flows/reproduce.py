@@ -32,6 +32,7 @@ from flows.tasks import (
     finetune_detector_task,
     forecast_task,
     ingest_task,
+    rank_task,
     seeds_report_task,
     simulate_task,
     split_task,
@@ -40,12 +41,10 @@ from flows.tasks import (
     train_forecaster_task,
     train_task,
 )
-from schemas.meta import ModelMeta
 from stages.baselines.methods import LABELS, METHODS
 from stages.core.config import DEFAULT_STORE, StageParams, pick_preset
 from stages.core.config_files import config_yaml
 from stages.core.errors import InputError
-from stages.core.store import ArtifactStore
 from stages.core.threads import ThreadCounts, apply_threads
 from stages.detect.config import FinetuneParams, TrainDetectorParams
 from stages.detect.presets import get_preset as detector_preset
@@ -53,6 +52,7 @@ from stages.evaluate.detection_report import DetectionEvalParams
 from stages.evaluate.scan_report import ScanEvalParams
 from stages.evaluate.seeds_report import SeedsReportParams
 from stages.evaluate.summary_report import SummaryParams
+from stages.evaluate.table3 import TrajectoryMethod
 from stages.evaluate.tracking_report import TrackingEvalParams
 from stages.geometry.rangemap import get_preset as range_preset
 from stages.ingest.discover import SOURCES_WITH_BOXES
@@ -216,15 +216,6 @@ class ReproduceConfig(StageParams):
         return presets
 
 
-def rank_by_validation(store: str, models: list[str]) -> list[int]:
-    """Indices of the SPFNet ``models`` (versions) from the lowest validation CD to the highest; ties keep
-    the given order. Validation CD is measured by training on the held-out validation drives of the
-    training split (:class:`schemas.meta.ModelMeta`), never on the test drives."""
-    artifacts = ArtifactStore(store)
-    val_cd = [artifacts.get(version).read_meta(ModelMeta).val_cd for version in models]
-    return sorted(range(len(models)), key=lambda i: val_cd[i])
-
-
 def spfnet_choice(config: ReproduceConfig, lead: str) -> str | None:
     """The front page's sentence on which SPFNet candidate leads (None with a single candidate)."""
     if not config.extra_train:
@@ -266,7 +257,7 @@ KITTI_1S = ReproduceConfig(
 PRESETS: dict[str, ReproduceConfig] = {
     # tiny: the demo that runs all of it, over 3 training seeds. Two SPFNet candidates, the ego-compensated
     # residual model (tiny-ego) and the Identity-residual one (tiny); the one with the lower validation CD on
-    # this split's validation drive leads (rank_by_validation), the other is a reference row (first seed). The
+    # this split's validation drive leads (flows.tasks.rank_task), the other is a reference row (first seed). The
     # learned pillar detector (pretrained on the training drives, fine-tuned on the leading SPFNet's forecasts
     # of them) is the headline; the clustering detector's rows stay.
     "tiny": TINY,
@@ -336,23 +327,30 @@ def check_source(source: str, raw_dir: str | None) -> None:
                          f"`spf2 ingest --source {source}`, `spf2 train` and `spf2 forecast`")
 
 
+class SeedRun(NamedTuple):
+    """What one seed's run of the pipeline gives: the summary (every artifact version and the report folder) and
+    what each row of its trajectory table is (the front page over seeds lists them again)."""
+
+    summary: dict[str, object]
+    methods: dict[str, TrajectoryMethod]
+
+
 def run_pipeline(
     run: RunSetting, nproc: int, address: str | None, call: Callable[..., Any] = as_prefect_task
-) -> dict[str, object]:
+) -> SeedRun:
     """The stage calls of the reproduce flow, all data-parallel ones on the Dask scheduler at ``address``.
 
     When ``run.simulated``, first make sure ``run.raw`` holds the preset's simulated drives.
-    ``call(task, *args)`` runs each task (a Prefect task run, or its plain body).
+    ``call(task, *args)`` runs each task (a Prefect task run, its plain body, or a node of a plan: flows.graph).
     """
     config, store, report_dir = run.config, run.store, run.report_dir
-    if run.simulated:
-        call(simulate_task, config.simulate_params(), run.raw, address)
-    dataset = call(ingest_task, store, run.raw, config.source, config.range_map, address)
+    raw = call(simulate_task, config.simulate_params(), run.raw, address) if run.simulated else run.raw
+    dataset = call(ingest_task, store, raw, config.source, config.range_map, address)
     train_set, test_set = call(split_task, store, dataset, config.test_sequences)
     all_params = config.all_train_params()
     torch_threads = config.threads.torch if config.threads else None
     trained = [call(train_task, store, params, train_set, nproc, torch_threads) for params in all_params]
-    ranked = rank_by_validation(store, trained)
+    ranked = call(rank_task, store, trained)
     models, all_params = [trained[i] for i in ranked], [all_params[i] for i in ranked]
     model, window = models[0], all_params[0].window
     labels = [f"SPFNet-RM ({p.preset})" if config.extra_train else None for p in all_params]
@@ -404,7 +402,7 @@ def run_pipeline(
         summary_report_task, store, summary_params, scans, trajectories, tracking, detection_report, report_dir,
         tuple(models),
     )
-    return {
+    return SeedRun({
         "dataset": dataset,
         "train_dataset": train_set,
         "test_dataset": test_set,
@@ -421,7 +419,7 @@ def run_pipeline(
         "detection_report": detection_report,
         "front_page": front_page,
         "report_dir": report_dir,
-    }
+    }, methods)
 
 
 def run_seeded(
@@ -435,20 +433,18 @@ def run_seeded(
     """
     config = run.config
     if config.seeds == 1:
-        return run_pipeline(run, nproc, address, call)
+        return run_pipeline(run, nproc, address, call).summary
     seeds = tuple(range(config.seed, config.seed + config.seeds))
 
-    def seed_run(seed: int, lead: str | None) -> dict[str, object]:
+    def seed_run(seed: int, lead: str | None) -> SeedRun:
         seeded = run._replace(config=config.with_seed(seed, lead), report_dir=os.path.join(run.report_dir, f"seed-{seed}"))
         return run_pipeline(seeded, nproc, address, call)
 
-    first = seed_run(seeds[0], None)
+    first, methods = seed_run(seeds[0], None)
     lead = str(first["lead_preset"])
-    per_seed = {seeds[0]: first} | {seed: seed_run(seed, lead) for seed in seeds[1:]}
+    per_seed = {seeds[0]: first} | {seed: seed_run(seed, lead).summary for seed in seeds[1:]}
     params = SeedsReportParams(
-        title=os.path.basename(run.report_dir), seeds=seeds,
-        methods=ArtifactStore(run.store).get(str(first["front_page"])).params["methods"],
-        spfnet_choice=spfnet_choice(config, lead),
+        title=os.path.basename(run.report_dir), seeds=seeds, methods=methods, spfnet_choice=spfnet_choice(config, lead),
     )
     evaluations = [{"scans": s["scan_report"], "trajectories": s["trajectory_report"],
                     "detection": s["detection_report"], "tracking": s["tracking_report"]} for s in per_seed.values()]

@@ -21,7 +21,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 from flows import DEFAULT_PRESET, DEFAULT_REPORTS, production_alias
 from flows.headline import LEARNED, detector_setup, pretrained_detector, spf2_trajectories, torch_threads
@@ -61,14 +61,22 @@ def labelled_count(config: ReproduceConfig, labelled: int | None) -> int:
     return count
 
 
-def parts_of(store: str, pipeline: str) -> PipelineParams:
-    return pipeline_parts(ArtifactStore(store).get(pipeline))
+class Parts(NamedTuple):
+    """What a pipeline is made of: its SPFNet model and SPF2's detectors for it (versions, or a flow's plan's
+    placeholders, which a params model would turn into plain strings)."""
+
+    spfnet: str
+    setup: DetectorSetup
+
+    def params(self) -> PipelineParams:
+        return PipelineParams(spfnet=self.spfnet, real_detector=self.setup.real, forecast_detector=self.setup.forecasts)
 
 
-def setup_of(parts: PipelineParams) -> DetectorSetup:
-    """The detector set-up a pipeline records (SPF2's headline detectors)."""
-    label = CLUSTERING if parts.forecast_detector == CLUSTERING else LEARNED
-    return DetectorSetup(label, parts.real_detector, parts.forecast_detector, headline=True)
+def stored_parts(store: str, pipeline: str) -> Parts:
+    """The parts a pipeline artifact records (SPF2's headline detectors)."""
+    params = pipeline_parts(ArtifactStore(store).get(pipeline))
+    label = CLUSTERING if params.forecast_detector == CLUSTERING else LEARNED
+    return Parts(params.spfnet, DetectorSetup(label, params.real_detector, params.forecast_detector, headline=True))
 
 
 def retrain_pipeline(
@@ -86,33 +94,39 @@ def retrain_pipeline(
                          f"{raw} and run again (a folder given with --raw-dir is only read)")
     sim = config.simulate_params()
     sim = sim.model_copy(update={"drives": drive_count(raw, sim.date, at_least=sim.drives, add=add_drives)})
-    if run.simulated and (add_drives or not os.path.isdir(raw)):
-        call(simulate_task, sim, raw, address)
-    dataset = call(ingest_task, store, raw, config.source, config.range_map, address)
+    simulates = run.simulated and (add_drives or not os.path.isdir(raw))
+    drives_dir = call(simulate_task, sim, raw, address) if simulates else raw
+    dataset = call(ingest_task, store, drives_dir, config.source, config.range_map, address)
     train_set, test_set = call(split_task, store, dataset, config.test_sequences)
     (labelled_set,), _ = call(subsets_task, store, dataset, config.test_sequences, (count,))
     pretrained = pretrained_detector(config, store, labelled_set, nproc, call)
 
-    def pipeline_of(model: str) -> str:
+    def pipeline_of(model: str) -> tuple[str, Parts]:
+        """(pipeline version, its parts) of an SPFNet model and the detectors set up for it."""
         setup = detector_setup(config, store, model, labelled_set, pretrained, nproc, address, call)
-        return call(pipeline_task, store, model, setup.real, setup.forecasts)
+        return call(pipeline_task, store, model, setup.real, setup.forecasts), Parts(model, setup)
 
-    candidate = pipeline_of(call(train_task, store, config.train_params(), train_set, nproc, torch_threads(config)))
+    candidate, candidate_parts = pipeline_of(
+        call(train_task, store, config.train_params(), train_set, nproc, torch_threads(config)))
+    parts_by_pipeline = {candidate: candidate_parts}
     found = call(current_pipeline_task, store, alias)
-    current = None if found is None else pipeline_of(found[1]) if found[0] == "train" else found[1]
+    current = None
+    if found is not None:
+        current, parts = pipeline_of(found[1]) if found[0] == "train" else (found[1], stored_parts(store, found[1]))
+        parts_by_pipeline.setdefault(current, parts)
     window = config.train_params().window
     names = {candidate: CANDIDATE, **({current: CURRENT} if current and current != candidate else {})}
     scans, trajectories = {}, {}
     for pipeline, name in names.items():
-        parts = parts_of(store, pipeline)
-        forecasts = call(forecast_task, store, parts.spfnet, test_set, address)
+        spfnet, setup = parts_by_pipeline[pipeline]
+        forecasts = call(forecast_task, store, spfnet, test_set, address)
         scan_eval = config.scan_eval_params(os.path.join(report_dir, name), address)
         scans[pipeline] = call(evaluate_scans_task, store, [forecasts], scan_eval)
-        trajectories[name] = spf2_trajectories(store, test_set, window, setup_of(parts), forecasts, address, call)
+        trajectories[name] = spf2_trajectories(store, test_set, window, setup, forecasts, address, call)
     joint = call(evaluate_trajectories_task, store, trajectories, os.path.join(report_dir, "trajectories"))
     decision = call(promote_task, store, alias, candidate, scans[candidate], current,
                     scans[current] if current else None, joint, run.preset)
-    pipelines = {p: parts_of(store, p).model_dump() for p in names}
+    pipelines = {p: parts_by_pipeline[p].params().model_dump() for p in names}
     return {"dataset": dataset, "test_dataset": test_set, "labelled_dataset": labelled_set, **decision,
             "pipelines": pipelines, "trajectory_report": joint}
 

@@ -133,9 +133,8 @@ def scaling_pipeline(
     needed = max(sim.drives, config.test_sequences + sizes[-1])
     sim = sim.model_copy(update={"drives": drive_count(raw, sim.date, at_least=needed)})
     window = config.train_params().window
-    if run.simulated:
-        call(simulate_task, sim, raw, address)
-    dataset = call(ingest_task, store, raw, config.source, config.range_map, address)
+    drives_dir = call(simulate_task, sim, raw, address) if run.simulated else raw
+    dataset = call(ingest_task, store, drives_dir, config.source, config.range_map, address)
     subsets, test_set = call(subsets_task, store, dataset, config.test_sequences, (labelled, *sizes))
     sets = StudySets(sizes, subsets[1:], subsets[0], test_set)
     identity = call(baseline_task, store, "identity", window.past, window.future, test_set, address)

@@ -18,8 +18,9 @@ import functools
 import logging
 import os
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, NamedTuple, TypeVar
+from typing import TYPE_CHECKING, Any, NamedTuple, Self, TypeVar
 
+from schemas.meta import ModelMeta
 from stages.baselines.stage import BaselineParams, run_baseline
 from stages.core.errors import ArtifactError, InputError
 from stages.core.store import ArtifactStore, CacheMiss, cache_only
@@ -81,36 +82,68 @@ BAD_INPUT = (InputError, ArtifactError)
 """Failures that a retry would only repeat: bad input and store contents (a missing or corrupt artifact)."""
 
 
+class Planned(str):
+    """The result of a task call in a plan (flows.graph): no artifact, a placeholder ``#<node>`` (``#<node>.<part>``
+    for one of several results, as ``#3.test``) that says which call made it, so that a later call given it (or a
+    list holding it) depends on that call."""
+
+    node: int
+
+    def __new__(cls, node: int, part: str = "") -> Self:
+        planned = super().__new__(cls, f"#{node}.{part}" if part else f"#{node}")
+        planned.node = node
+        return planned
+
+    def part(self, name: str) -> Planned:
+        """The placeholder of the result ``name`` of the same call."""
+        return Planned(self.node, name)
+
+
+def one_artifact(arguments: dict[str, Any], result: Planned) -> Any:
+    """The planned result of a task that returns one artifact version: the placeholder itself."""
+    return result
+
+
 class RunOptions(NamedTuple):
-    """How the Prefect runs of one task look and recover."""
+    """How the Prefect runs of one task look and recover, and what its result looks like in a plan."""
 
     label: Callable[[dict[str, Any]], str]
     """What a run works on, from its arguments by name: the part of its name in brackets."""
     retried: bool
     """It reads raw drives or publishes: retried ``STORAGE_RETRIES`` times after an I/O failure."""
+    planned: Callable[[dict[str, Any], Planned], Any]
+    """The result of a call in a plan, from its arguments and the call's placeholder (one artifact version:
+    the placeholder; a pair of datasets: the placeholder twice)."""
 
 
 RUN_OPTIONS: dict[Callable[..., Any], RunOptions] = {}
 
 
-def runs_as(label: Callable[[dict[str, Any]], str], retried: bool = False) -> Callable[[F], F]:
+def runs_as(label: Callable[[dict[str, Any]], str], retried: bool = False,
+            planned: Callable[[dict[str, Any], Planned], Any] = one_artifact) -> Callable[[F], F]:
     """Decorator of a task: its Prefect runs are named ``<stage>[label(arguments)]`` and, when ``retried``,
-    retried after a failure that is not bad input. The task itself stays the same plain function."""
+    retried after a failure that is not bad input; ``planned`` says what a call returns in a plan (flows.graph).
+    The task itself stays the same plain function."""
     def register(task: F) -> F:
-        RUN_OPTIONS[task] = RunOptions(label, retried)
+        RUN_OPTIONS[task] = RunOptions(label, retried, planned)
         return task
     return register
 
 
+def stage_of(task: Callable[..., Any]) -> str:
+    """The stage name of a task in run names and graphs: ``train_detector_task`` -> ``train-detector``."""
+    return task.__name__.removesuffix("_task").replace("_", "-")
+
+
 def short(version: str) -> str:
-    """The version prefix shown in run names."""
-    return version[:8]
+    """The version prefix shown in run names (a plan's placeholder whole)."""
+    return version if isinstance(version, Planned) else version[:8]
 
 
 def described(store_uri: str, ref: str | None, absent: str = "true future") -> str:
     """``<stage> <version prefix>`` of an artifact for a run name (only the prefix when the store cannot say;
     ``clustering`` as it is, None as ``absent``: what the task uses instead)."""
-    if ref is None or ref == "clustering":
+    if ref is None or ref == "clustering" or isinstance(ref, Planned):
         return ref or absent
     try:
         return f"{ArtifactStore(store_uri).get(ref).stage} {short(ref)}"
@@ -146,7 +179,7 @@ def prefect_task(task: Callable[..., T]) -> Task[..., T]:
     from prefect.cache_policies import NO_CACHE
 
     options = RUN_OPTIONS[task]
-    stage = task.__name__.removesuffix("_task").replace("_", "-")
+    stage = stage_of(task)
 
     def run_name(parameters: dict[str, Any]) -> str:
         return f"{stage}[{options.label(parameters)}]"
@@ -189,14 +222,15 @@ def ingest_task(store_uri: str, raw_dir: str, source: str, range_map: str, dask_
     return run_ingest(ArtifactStore(store_uri), params).version
 
 
-@runs_as(lambda a: f"dataset {short(a['dataset'])}, {a['test_sequences']} test drives")
+@runs_as(lambda a: f"dataset {short(a['dataset'])}, {a['test_sequences']} test drives", planned=lambda a, r: (r.part("train"), r.part("test")))
 def split_task(store_uri: str, dataset: str, test_sequences: int) -> tuple[str, str]:
     """(train, test) dataset versions: the first ``test_sequences`` drives by name are the test set."""
     (train,), test = run_split(ArtifactStore(store_uri), dataset, test_sequences)
     return train.version, test.version
 
 
-@runs_as(lambda a: f"dataset {short(a['dataset'])}, sizes {a['drives']}")
+@runs_as(lambda a: f"dataset {short(a['dataset'])}, sizes {a['drives']}",
+         planned=lambda a, r: ([r.part(f"{n}-drives") for n in a['drives']], r.part("test")))
 def subsets_task(store_uri: str, dataset: str, test_sequences: int, drives: tuple[int, ...]) -> tuple[list[str], str]:
     """([train subset version per n], test version): the first n training drives for each n."""
     trains, test = run_split(ArtifactStore(store_uri), dataset, test_sequences, drives)
@@ -210,6 +244,16 @@ def subsets_task(store_uri: str, dataset: str, test_sequences: int, drives: tupl
 def train_task(store_uri: str, params: TrainParams, dataset: str, nproc: int, threads: int | None = None) -> str:
     """SPFNet trained on a dataset (torchrun with ``nproc`` processes of ``threads`` torch threads)."""
     return run_train(ArtifactStore(store_uri), params, dataset, nproc=nproc, threads=threads).version
+
+
+@runs_as(lambda a: f"{len(a['models'])} models by validation CD", planned=lambda a, r: list(range(len(a['models']))))
+def rank_task(store_uri: str, models: list[str]) -> list[int]:
+    """Indices of the SPFNet ``models`` (versions) from the lowest validation CD to the highest; ties keep the
+    given order. Validation CD is measured by training on the held-out validation drives of the training split
+    (:class:`schemas.meta.ModelMeta`), never on the test drives. In a plan the given order stands."""
+    artifacts = ArtifactStore(store_uri)
+    val_cd = [artifacts.get(version).read_meta(ModelMeta).val_cd for version in models]
+    return sorted(range(len(models)), key=lambda i: val_cd[i])
 
 
 @runs_as(lambda a: f"model {short(a['model'])} on dataset {short(a['dataset'])}")
@@ -262,7 +306,8 @@ def track_task(store_uri: str, params: TrackParams, dataset: str, detections: st
     return run_track(ArtifactStore(store_uri), params, dataset, detections).version
 
 
-@runs_as(lambda a: f"{short(a['detections'])}, {described(a['store_uri'], a['forecast_detections'], 'tracker only')}")
+@runs_as(lambda a: f"{short(a['detections'])}, {described(a['store_uri'], a['forecast_detections'], 'tracker only')}, "
+                   f"ego: {a['params'].ego}")
 def tracked_trajectories_task(
     store_uri: str, params: TrackParams, dataset: str, detections: str, forecast_detections: str | None,
     ego: str | None,
@@ -273,7 +318,8 @@ def tracked_trajectories_task(
     return run_forecast_tracks(store, TrajectoryForecastParams(forecaster="tracked"), tracks.version).version
 
 
-@runs_as(lambda a: f"{a['params'].forecaster} on tracks {short(a['tracks'])}")
+@runs_as(lambda a: f"{a['params'].forecaster}{'' if a['model'] is None else ' ' + short(a['model'])}"
+                   f"{'' if a['params'].num_samples == 1 else ' K=' + str(a['params'].num_samples)} on tracks {short(a['tracks'])}")
 def forecast_tracks_task(store_uri: str, params: TrajectoryForecastParams, tracks: str, model: str | None) -> str:
     """Detect-then-forecast: trajectories of the tracks alive at each origin."""
     return run_forecast_tracks(ArtifactStore(store_uri), params, tracks, model).version
@@ -367,10 +413,11 @@ def pipeline_task(store_uri: str, model: str, real_detector: str, forecast_detec
     return run_pipeline_record(ArtifactStore(store_uri), params).version
 
 
-@runs_as(lambda a: a['alias'])
+@runs_as(lambda a: a['alias'], planned=lambda a, r: None)
 def current_pipeline_task(store_uri: str, alias: str) -> tuple[str, str] | None:
     """(stage, version) of what ``alias`` points at: a pipeline, or an SPFNet model (an alias moved by the
-    retraining of SPFNet alone, before pipelines); None before the first promotion. InputError for another stage."""
+    retraining of SPFNet alone, before pipelines); None before the first promotion (and in a plan: a first
+    retraining). InputError for another stage."""
     store = ArtifactStore(store_uri)
     target = store.alias_target(alias)
     if target is None:
@@ -381,7 +428,8 @@ def current_pipeline_task(store_uri: str, alias: str) -> tuple[str, str] | None:
     return artifact.stage, artifact.version
 
 
-@runs_as(lambda a: f"{a['alias']}: candidate {short(a['candidate'])}", retried=True)
+@runs_as(lambda a: f"{a['alias']}: candidate {short(a['candidate'])}", retried=True,
+         planned=lambda a, r: {"decision": r})
 def promote_task(store_uri: str, alias: str, candidate: str, candidate_scans: str, current: str | None,
                  current_scans: str | None, trajectories: str, preset: str) -> dict[str, object]:
     """Decide by :data:`stages.evaluate.promotion.PROMOTION_RULE` whether ``alias`` moves from the ``current``

@@ -33,6 +33,21 @@ def prefect_harness():
         yield os.environ.get("PREFECT_API_URL")
 
 
+@pytest.fixture(scope="session")
+def small_run(tmp_path_factory, prefect_harness) -> tuple[Path, str, dict[str, object]]:
+    """(root, store, summary) of one run of the reproduce flow on tests/flow_config.SMALL, made once per session:
+    the flow tests read it, and a test that runs another flow on the same drives starts from a copy of its store
+    (``shutil.copytree``) instead of building the shared stages again."""
+    from flow_config import SMALL
+
+    from flows.prefect_flows import reproduce
+
+    root = tmp_path_factory.mktemp("small-run")
+    store = str(root / "store")
+    summary = reproduce(preset="small", config=SMALL, store=store, out_dir=str(root / "reports"))
+    return root, store, summary
+
+
 @pytest.fixture()
 def scans(tmp_path: Path) -> Path:
     """A folder with one valid 500-point scan."""

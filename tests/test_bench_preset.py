@@ -6,7 +6,8 @@ import math
 
 import pytest
 
-from flows.reproduce import PRESETS, ReproduceConfig, rank_by_validation, spfnet_choice
+from flows.reproduce import PRESETS, ReproduceConfig, spfnet_choice
+from flows.tasks import rank_task
 from schemas.meta import ModelMeta
 from stages.core.store import ArtifactStore
 from stages.geometry.rangemap import get_preset as range_preset
@@ -52,7 +53,7 @@ def _model(store: ArtifactStore, preset: str, val_cd: float) -> str:
 def test_the_candidate_with_the_lowest_validation_cd_leads_and_later_seeds_train_only_it(tmp_path):
     store = ArtifactStore(str(tmp_path))
     models = [_model(store, "tiny-ego", 0.038), _model(store, "tiny", 0.024), _model(store, "tiny-point", 0.024)]
-    assert rank_by_validation(str(tmp_path), models) == [1, 2, 0]  # lowest first, a tie keeps the given order
+    assert rank_task(str(tmp_path), models) == [1, 2, 0]  # lowest first, a tie keeps the given order
     tiny = PRESETS["tiny"]
     assert [p.preset for p in tiny.all_train_params()] == ["tiny-ego", "tiny"]  # the first seed trains both
     assert [p.preset for p in tiny.with_seed(1, "tiny").all_train_params()] == ["tiny"]

@@ -21,11 +21,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
-def run(tmp_path_factory, prefect_harness):
-    root = tmp_path_factory.mktemp("flow")
-    store = str(root / "store")
-    summary = reproduce(preset="small", config=SMALL, store=store, out_dir=str(root / "reports"))
-    return root, store, summary
+def run(small_run):
+    """The session's run of the flow on SMALL (tests/conftest.py)."""
+    return small_run
 
 
 def test_flow_publishes_every_stage_and_the_reports(run):

@@ -4,15 +4,20 @@ data-scaling study over seeds, on tiny data."""
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import pytest
 from flow_config import SMALL
+from flow_trace import traced
 from spf2_cli import run_spf2
 
+from flows.graph import plan_flow
 from flows.prefect_flows import retrain, scaling
+from flows.reproduce import resolve_setting
 from flows.retrain import retrain_or_reuse
-from flows.scaling import scaling_or_reuse, study_sizes
+from flows.scaling import SUFFIX as SCALING_SUFFIX
+from flows.scaling import scaling_or_reuse, scaling_pipeline, study_sizes
 from stages.core.config_files import config_yaml
 from stages.core.errors import InputError
 from stages.core.store import ArtifactStore
@@ -27,9 +32,13 @@ SIZES, SEEDS = (2, 3), 2
 
 
 @pytest.fixture(scope="module")
-def studies(tmp_path_factory, prefect_harness):
+def studies(tmp_path_factory, small_run):
+    """Two retrainings (the second after a new drive) and a scaling study, on a copy of the store of the session's
+    reproduce run of SMALL (tests/conftest.py): the same drives, so their ingest, split and the first SPFNet of
+    the flows are cache hits; everything the studies add is built here."""
     root = tmp_path_factory.mktemp("studies")
     store, out = str(root / "store"), str(root / "reports")
+    shutil.copytree(small_run[1], store, symlinks=True)
     first = retrain(preset="small", config=LEARNED, store=store, out_dir=out)
     second = retrain(preset="small", config=LEARNED, store=store, out_dir=out, add_drives=1)
     study = scaling(preset="small", config=SMALL, drives=SIZES, store=store, out_dir=out, seeds=SEEDS)
@@ -138,3 +147,14 @@ def test_the_labelled_drives_must_be_in_every_training_set():
     assert study_sizes((3, 2, 3), None) == ((2, 3), 2)
     with pytest.raises(InputError, match=r"--labelled-drives: expected 1 to 2 \(the smallest size\), got 3"):
         study_sizes((3, 2), 3)
+
+
+def test_the_plan_of_the_study_is_the_graph_of_stage_runs_it_ran(studies, tmp_path):
+    """`spf2 graph --flow scaling` plans the stage runs the study ran (flows.graph), each reading the same runs."""
+    store, _, _, _ = studies
+    config = SMALL.model_copy(update={"seeds": SEEDS})
+    planned = plan_flow("scaling", "small", config, SIZES, store)
+    run = resolve_setting("small", config, store, None, str(tmp_path), SCALING_SUFFIX, builds=False)
+    assert [(node.stage, node.inputs) for node in planned] == traced(
+        lambda call: scaling_pipeline(run, SIZES, None, None, 1, None, call))
+    assert sum(node.stage == "train" for node in planned) == len(SIZES) * SEEDS

@@ -314,3 +314,14 @@ def test_unproject_torch_matches_numpy_and_is_differentiable() -> None:
     np.testing.assert_allclose(tensor.grad.numpy()[occupied], 1.0, atol=1e-5)
     with pytest.raises(InputError):
         rm.unproject_torch(torch.zeros(1, 4, 4), spec)
+
+
+def test_atan_coefficients_are_the_fit():
+    """The projection's arctangent polynomial is the Lawson fit it says it is (kept as numbers to spare every
+    process the fit at import), equal in the float32 the kernel uses, and within 4e-8 rad of atan on [0, 1]."""
+    fitted = rm.fit_atan_coefficients()
+    assert np.array_equal(np.float32(fitted), np.float32(rm.ATAN_COEFFICIENTS))
+    np.testing.assert_allclose(fitted, rm.ATAN_COEFFICIENTS, rtol=1e-9, atol=1e-12)
+    q = np.linspace(0.0, 1.0, 100001)
+    polynomial = q * np.polyval(np.asarray(rm.ATAN_COEFFICIENTS)[::-1], q * q)
+    assert np.abs(polynomial - np.arctan(q)).max() < 4e-8

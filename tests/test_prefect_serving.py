@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -116,9 +117,12 @@ def healthy(url: str) -> bool:
         return False
 
 
-def test_served_retrain_runs_on_its_schedule_with_its_artifact_and_alias_history(prefect_server, tmp_path):
+def test_served_retrain_runs_on_its_schedule_with_its_artifact_and_alias_history(prefect_server, small_run, tmp_path):
+    """The served retraining of SMALL, on a copy of the store of the session's reproduce run of it (the drives,
+    the dataset and SPFNet are cache hits: the run trains nothing new, it evaluates and promotes)."""
     url, home = prefect_server
     store, out = tmp_path / "store", tmp_path / "reports"
+    shutil.copytree(small_run[1], store, symlinks=True)
     serve = ("from stages.core.processes import die_with_parent; die_with_parent()\n"
              "from flow_config import SMALL\n"
              "from flows.prefect_flows import serve_retrain\n"

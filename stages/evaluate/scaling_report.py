@@ -15,18 +15,15 @@ import json
 import math
 from collections.abc import Sequence
 
-import matplotlib
 import numpy as np
 from pydantic import Field
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 
 from schemas.meta import ScalingMeta, SequenceMeta
 from stages.core.code_identity import code_identity
 from stages.core.config import StageParams
 from stages.core.datasets import FRAMES_FILE, load_dataset
 from stages.core.errors import InputError
+from stages.core.plots import pyplot
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
 from stages.evaluate.trajectory_report import REPORT_FILE as TRAJECTORY_REPORT
 
@@ -241,6 +238,7 @@ def scaling_markdown(params: ScalingReportParams, rows: list[dict[str, object]],
 def scaling_figure(rows: list[dict[str, object]]) -> bytes:
     """PNG: CD, EMD, SPF2 AADE and AFDE over training drives (mean, error bar one std, each seed a dot), the
     references as horizontal lines."""
+    plt = pyplot()
     fig, axes = plt.subplots(2, 2, figsize=(9.0, 6.4), dpi=110)
     spf2 = [r for r in rows if r["method"] == SPF2]
     xs = [r["drives"] for r in spf2]

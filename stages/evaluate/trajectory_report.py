@@ -9,8 +9,6 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 from pydantic import BaseModel, ConfigDict, Field
 
 from schemas.manifest import FileEntry
@@ -39,6 +37,9 @@ class TrajectoryEvalParams(BaseModel):
 
 def plot_ade_over_recall(report: dict, title: str = "ADE over recall") -> bytes:
     """PNG of every method's ADE-over-recall curve (paper Figure 3, right), common recall marked."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(5.0, 3.6), dpi=120)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()

@@ -93,7 +93,16 @@ def get_preset(name: str) -> RangeMapSpec:
         raise InputError(f"unknown range-map preset {name!r}; known presets: {', '.join(sorted(PRESETS))}") from None
 
 
-def _fit_atan_coefficients(num_terms: int = 8) -> tuple[float, ...]:
+ATAN_COEFFICIENTS: tuple[float, ...] = (
+    0.9999993355957385, -0.3332986079840558, 0.19946565506138134, -0.13908627897247167,
+    0.09642191493948521, -0.055912231161785744, 0.02186288313496712, -0.004054544682061012,
+)
+"""Odd polynomial q * P(q^2) ~ atan(q) on [0, 1] (P's coefficients, q^1 first), near-minimax by Lawson-weighted
+least squares (``fit_atan_coefficients``, which the test `test_atan_coefficients_are_the_fit` runs again):
+kept as numbers, since fitting them costs every process 0.2 s at import."""
+
+
+def fit_atan_coefficients(num_terms: int = 8) -> tuple[float, ...]:
     """Odd polynomial q * P(q^2) ~ atan(q) on [0, 1], near-minimax by Lawson-weighted least squares."""
     q = 0.5 + 0.5 * np.cos(np.linspace(0.0, np.pi, 4001))
     basis = np.stack([q ** (2 * k + 1) for k in range(num_terms)], axis=1)
@@ -105,7 +114,7 @@ def _fit_atan_coefficients(num_terms: int = 8) -> tuple[float, ...]:
     return tuple(float(c) for c in coef)
 
 
-_A0, _A1, _A2, _A3, _A4, _A5, _A6, _A7 = (np.float32(c) for c in _fit_atan_coefficients())
+_A0, _A1, _A2, _A3, _A4, _A5, _A6, _A7 = (np.float32(c) for c in ATAN_COEFFICIENTS)
 _PI32 = np.float32(np.pi)
 _HALF_PI32 = np.float32(np.pi / 2)
 _BLOCK = 1024

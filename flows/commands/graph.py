@@ -1,0 +1,47 @@
+"""``spf2 graph``: the stage graph of a flow's setting, planned from the flow's code (flows.graph)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from flows import DEFAULT_PRESET
+from flows.commands.reproduce import PRESET, STORE
+from flows.config_options import ConfigFile, Overrides, resolve
+
+DOT = typer.Option(None, help="Also write the graph in Graphviz DOT to this file.")
+PNG = typer.Option(None, help="Also draw the graph into this PNG file.")
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("graph")
+    def graph(
+        preset: str | None = PRESET,
+        store: str = STORE,
+        flow: str = typer.Option("reproduce", help="Flow: reproduce, scaling (the data-scaling study) or retrain (a first retraining)."),
+        drives: str = typer.Option("2,3", help="scaling: comma-separated training-set sizes (drives)."),
+        seeds: int | None = typer.Option(None, help="Training seeds; default: the preset's."),
+        dot: Path | None = DOT,
+        png: Path | None = PNG,
+        config_file: ConfigFile = None,
+        overrides: Overrides = None,
+    ) -> None:
+        """Print every stage run of the flow (run name and the runs it reads) without building or reading anything."""
+        from flows.graph import FLOWS, graph_dot, graph_png, graph_text, plan_flow
+        from stages.core.errors import InputError
+
+        if flow not in FLOWS:
+            raise InputError(f"--flow: expected one of {', '.join(FLOWS)}, got {flow!r}")
+        try:
+            sizes = tuple(int(n) for n in drives.split(","))
+        except ValueError:
+            raise InputError(f"--drives: expected comma-separated drive counts such as 2,3, got {drives!r}") from None
+        name, config = resolve("reproduce", preset, config_file, overrides, {"--seeds": ("seeds", seeds)},
+                               DEFAULT_PRESET)
+        nodes = plan_flow(flow, name or "config", config, sizes, store)
+        if dot is not None:
+            dot.write_text(graph_dot(flow, name or "config", nodes))
+        if png is not None:
+            png.write_bytes(graph_png(flow, name or "config", nodes))
+        typer.echo(graph_text(flow, name or "config", nodes), nl=False)
