@@ -143,9 +143,23 @@ def main(
     """Log warnings (or everything with -v) to stderr; bad input is one line on stderr and exit code 2."""
     raise_on_sigterm()
     _dask_log_level(verbose)
-    logging.basicConfig(
-        level=logging.INFO if verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s"
-    )
+    handler = logging.StreamHandler()
+    handler.setFormatter(RunLineFormatter())
+    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, handlers=[handler])
+
+
+class RunLineFormatter(logging.Formatter):
+    """``LEVEL logger: message``, with the Prefect task or flow run a record comes from after the logger's name
+    (``INFO prefect.task_runs train[tiny-ego on dataset 1a2b3c4d]: Finished in state Completed()``): Prefect's own
+    records name their run only in its UI otherwise."""
+
+    def __init__(self) -> None:
+        super().__init__("%(levelname)s %(name)s%(run)s: %(message)s")
+
+    def format(self, record: logging.LogRecord) -> str:
+        run = getattr(record, "task_run_name", None) or getattr(record, "flow_run_name", None)
+        record.run = f" {run}" if run else ""
+        return super().format(record)
 
 
 def _dask_log_level(verbose: bool) -> None:

@@ -17,7 +17,7 @@ from __future__ import annotations
 import inspect
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 from flows import DEFAULT_REPORTS
 from flows.reproduce import ReproduceConfig, resolve_setting, run_seeded
@@ -27,6 +27,8 @@ from flows.scaling import SUFFIX as SCALING_SUFFIX
 from flows.scaling import scaling_pipeline
 from flows.tasks import RUN_OPTIONS, Planned, stage_of
 from stages.core.config import DEFAULT_STORE
+
+T = TypeVar("T")
 
 FLOWS = ("reproduce", "scaling", "retrain")
 """The flows that can be planned. A retraining is planned as the first one (no production pipeline yet: which
@@ -48,17 +50,17 @@ class Node:
         return f"{self.stage}[{self.label}]"
 
 
-def placeholders(value: Any) -> Iterator[Planned]:
-    """Every placeholder in ``value`` (a call argument: a version, or lists, tuples and dicts of them, or
-    parameter models, which hold none)."""
-    if isinstance(value, Planned):
+def found_in(value: Any, kind: type[T]) -> Iterator[T]:
+    """Every instance of ``kind`` in ``value`` (a call argument or result: a version, or lists, tuples and dicts
+    of them; a parameter model holds none)."""
+    if isinstance(value, kind):
         yield value
     elif isinstance(value, list | tuple):
         for item in value:
-            yield from placeholders(item)
+            yield from found_in(item, kind)
     elif isinstance(value, dict):
         for item in value.values():
-            yield from placeholders(item)
+            yield from found_in(item, kind)
 
 
 class Planner:
@@ -77,7 +79,7 @@ class Planner:
         key = (task, repr(bound.arguments))
         if key not in self.made:
             options = RUN_OPTIONS[task]
-            inputs = tuple(sorted({p.node for p in placeholders(list(bound.arguments.values()))}))
+            inputs = tuple(sorted({p.node for p in found_in(list(bound.arguments.values()), Planned)}))
             node = Node(len(self.nodes) + 1, stage_of(task), options.label(bound.arguments), inputs)
             self.nodes.append(node)
             self.made[key] = options.planned(bound.arguments, Planned(node.index))

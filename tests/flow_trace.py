@@ -2,22 +2,11 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from typing import Any
 
+from flows.graph import found_in
 from flows.tasks import cached_result, stage_of
-
-
-def versions(value: Any) -> Iterator[str]:
-    """Every string in a call argument or result (versions, and lists, tuples and dicts of them)."""
-    if isinstance(value, str):
-        yield value
-    elif isinstance(value, list | tuple):
-        for item in value:
-            yield from versions(item)
-    elif isinstance(value, dict):
-        for item in value.values():
-            yield from versions(item)
 
 
 def traced(pipeline: Callable[[Callable[..., Any]], object]) -> list[tuple[str, tuple[int, ...]]]:
@@ -34,9 +23,9 @@ def traced(pipeline: Callable[[Callable[..., Any]], object]) -> list[tuple[str, 
             if key in seen:
                 return seen[key]
             result = seen[key] = call(task, *args)
-            inputs = tuple(sorted({made_by[v] for v in versions(list(args)) if v in made_by}))
+            inputs = tuple(sorted({made_by[v] for v in found_in(list(args), str) if v in made_by}))
             runs.append((stage_of(task), inputs))
-            for version in versions(result):
+            for version in found_in(result, str):
                 made_by.setdefault(version, len(runs))
             return result
         return recorded

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import os
 import signal
 import time
@@ -15,6 +16,7 @@ from real_data import REAL, require
 from spf2_cli import one_line_error, run_spf2, start_spf2
 from test_track_kitti import detection_lines, write_calib
 
+from flows.cli import RunLineFormatter
 from schemas.meta import ArtifactMeta
 from stages.core.store import MANIFEST, ArtifactStore
 
@@ -179,3 +181,16 @@ def test_check_range_uses_the_configured_limit():
     with pytest.raises(InputError, match="scan.bin: 1 of 2 points lie beyond the plausible range of 1000 m"):
         check_range(points, 1000.0, "scan.bin")
     assert check_range(points, 2000.0, "scan.bin") is points
+
+
+def test_a_log_line_names_the_prefect_run_it_comes_from():
+    def line(**extra: str) -> str:
+        record = logging.LogRecord("prefect.task_runs", logging.INFO, __file__, 1, "Finished in state %s", ("Completed()",),
+                                   None)
+        record.__dict__.update(extra)
+        return RunLineFormatter().format(record)
+
+    assert line(task_run_name="train[tiny-ego on dataset 1a2b3c4d]") == (
+        "INFO prefect.task_runs train[tiny-ego on dataset 1a2b3c4d]: Finished in state Completed()")
+    assert line(flow_run_name="reproduce-tiny") == "INFO prefect.task_runs reproduce-tiny: Finished in state Completed()"
+    assert line() == "INFO prefect.task_runs: Finished in state Completed()"
