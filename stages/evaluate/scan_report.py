@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 from pydantic import Field
 
 import schemas.forecasts  # noqa: F401  (registers the forecasts schema for reading)
@@ -38,6 +38,9 @@ from stages.evaluate.table1 import (
 )
 from stages.geometry.emd import EMD_POINTS
 from stages.geometry.rangemap import unproject
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 STAGE = "evaluate-scans"
 
@@ -108,6 +111,8 @@ def resolve_forecasts(store: ArtifactStore, versions: list[str]) -> list[Forecas
 
 def score_all(params: ScanEvalParams, inputs: list[ForecastInput]) -> pd.DataFrame:
     """Score every shard of every forecast on Dask -> one row per scored frame (with a dataset column)."""
+    import pandas as pd
+
     tasks = [(fi, shard) for fi in inputs for shard in fi.shards]
     rows: list[dict] = []
 

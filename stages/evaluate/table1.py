@@ -12,9 +12,12 @@ from __future__ import annotations
 
 import io
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 BASELINE_ORDER = ("Identity", "GT-Ego", "Est-Ego", "Align-ICP", "SceneFlow")
 ORACLE_ORDER = ("True-Ego (oracle)",)
@@ -98,6 +101,8 @@ def method_order(methods: list[str]) -> list[str]:
 
 def table1(settings: list[dict]) -> pd.DataFrame:
     """Rows (setting, metric), columns methods: the Table-1 layout."""
+    import pandas as pd
+
     frame = pd.DataFrame(settings)
     methods = method_order(sorted(frame["method"].unique()))
     rows = []
@@ -118,6 +123,8 @@ def table_csv(table: pd.DataFrame) -> str:
 
 def table_markdown(table: pd.DataFrame) -> str:
     """GitHub Markdown of the Table-1 frame; the best (lowest) value of each row in bold (oracles never)."""
+    import pandas as pd
+
     methods = list(table.columns[2:])
     lines = ["| Setting | Metric | " + " | ".join(methods) + " |", "|---|---|" + "---:|" * len(methods)]
     for _, row in table.iterrows():
@@ -137,6 +144,8 @@ def table_markdown(table: pd.DataFrame) -> str:
 
 def findings(settings: list[dict]) -> list[str]:
     """Plain sentences: where each non-baseline method does and does not beat every baseline."""
+    import pandas as pd
+
     frame = pd.DataFrame(settings)
     ours = [m for m in method_order(sorted(frame["method"].unique()))
             if m not in BASELINE_ORDER and m not in ORACLE_ORDER]
@@ -167,6 +176,8 @@ def report_markdown(
     table: pd.DataFrame, settings: list[dict], truth: str, emd_points: int, seed: int, sources: dict[str, str]
 ) -> str:
     """The whole scan report: protocol, Table 1, findings, and which artifact gave each column."""
+    import pandas as pd
+
     truth_text = ("the raw scans (points table)" if truth == "points"
                   else "the range-map reconstruction of each true scan (frames table)")
     counts = pd.DataFrame(settings).groupby("method")[["frames", "empty"]].max()
