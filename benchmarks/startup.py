@@ -9,7 +9,8 @@ this code against the code of `--baseline` (git archive; ``none``: no such case)
   import torch, open3d, Dask and Prefect only in the code that builds. `--store` is a finished store of
   `--preset` (e.g. a copy of a `tiny` run's); `--small` uses the test flow setting (tests/flow_config.py
   SMALL) instead of the preset, `--epochs N` the preset with N SPFNet and detector epochs (the setting the
-  store was built with, e.g. by benchmarks/prefect_overhead.py --keep). The store is only read; the reports
+  store was built with, e.g. by benchmarks/prefect_overhead.py --keep, whose drives are in ``--raw-dir``: without
+  it a rerun looks for them in the store's own folder and simulates them there first). The store is only read; the reports
   go to a temporary folder. Beside it, the same rerun as the Prefect flow (``flows.prefect_flows.reproduce``
   on the same store, every task a cache hit; a temporary Prefect server unless ``PREFECT_API_URL`` is set):
   what the rerun cost before the cached path, measured on this code and store. A baseline commit's rerun
@@ -18,7 +19,7 @@ this code against the code of `--baseline` (git archive; ``none``: no such case)
 Target: the cached `tiny` rerun <= 3 s of CPU on 2 cores. The load average is recorded before and after
 (other jobs share the machine, so the wall seconds count waiting for a core; the CPU seconds do not).
 
-Usage: python benchmarks/startup.py --store DIR [--preset tiny | --small] [--epochs N] [--repeats 3]
+Usage: python benchmarks/startup.py --store DIR [--preset tiny | --small] [--epochs N] [--raw-dir DIR] [--repeats 3]
        [--baseline 8c0190f | none]
 Writes JSON to stdout and to benchmarks/results/startup.json.
 """
@@ -46,9 +47,11 @@ SETTING = ("import sys; sys.path.insert(0, 'tests'); from flows.reproduce import
            "config = config if sys.argv[4] == 'preset' else config.model_copy(update={'epochs': int(sys.argv[4]), "
            "'detector_epochs': int(sys.argv[4])}); ")
 RERUN = SETTING + ("from flows.reproduce import reproduce_or_reuse; "
-                   "reproduce_or_reuse(preset=sys.argv[3], config=config, store=sys.argv[1], out_dir=sys.argv[2])")
+                   "reproduce_or_reuse(preset=sys.argv[3], config=config, store=sys.argv[1], out_dir=sys.argv[2], "
+                   "raw_dir=sys.argv[5] or None)")
 FLOW_RERUN = SETTING + ("from flows.prefect_flows import reproduce; "
-                        "reproduce(preset=sys.argv[3], config=config, store=sys.argv[1], out_dir=sys.argv[2])")
+                        "reproduce(preset=sys.argv[3], config=config, store=sys.argv[1], out_dir=sys.argv[2], "
+                        "raw_dir=sys.argv[5] or None)")
 """The same rerun as the Prefect flow (what ``spf2 reproduce`` ran before it resolved cached runs without
 Prefect): the baseline of the same code on the same store."""
 
@@ -92,6 +95,8 @@ def main() -> None:
     parser.add_argument("--small", action="store_true", help="the test flow setting instead of --preset")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--epochs", type=int, default=None, help="the preset with this many SPFNet/detector epochs")
+    parser.add_argument("--raw-dir", default="", help="the drives the store was built from, when not its own "
+                                                       "<store>/_raw/<preset> (e.g. prefect_overhead.py --keep's raw/)")
     parser.add_argument("--baseline", default="8c0190f", help="commit whose code the cases compare with, or none")
     args = parser.parse_args()
     setting = "small" if args.small else args.preset
@@ -104,7 +109,7 @@ def main() -> None:
     }
     epochs = "preset" if args.epochs is None else str(args.epochs)
     with tempfile.TemporaryDirectory() as reports:
-        rerun = [os.path.abspath(args.store), reports, setting, epochs]
+        rerun = [os.path.abspath(args.store), reports, setting, epochs, args.raw_dir and os.path.abspath(args.raw_dir)]
         new_rerun, flow_rerun = case(REPO, RERUN, rerun, args.repeats), case(REPO, FLOW_RERUN, rerun, args.repeats)
         result["cached_rerun"] = {**side_by_side(new_rerun, flow_rerun), "target_cpu_s": 3.0,
                                   "epochs": args.epochs, "baseline": "the Prefect flow rerun, this code, same store"}
