@@ -138,19 +138,20 @@ def test_served_retrain_runs_on_its_schedule_with_its_artifact_and_alias_history
             key=ArtifactFilterKey(any_=[key]))) if a.flow_run_id == run.id] for key in (KEY, f"{KEY}-decision"))
         logs = client.read_logs(LogFilter(flow_run_id=LogFilterFlowRunId(any_=[run.id])))
     assert run.auto_scheduled and run.name == "retrain-small"
-    decision = json.loads((out / "small-retrain" / "decision.json").read_text())
-    assert decision["promoted"] and decision["alias"] == "production-small" and decision["current"] is None
+    # the first run promoted its candidate; later runs of the schedule find it in production, decide nothing and
+    # record nothing (they may already have rewritten decision.json, the last run's, but not the alias history)
     (event,) = ArtifactStore(str(store)).alias_history("production-small")
-    assert (event.version, event.moved, event.preset) == (decision["candidate"], True, "small")
-    assert event.metrics == {"candidate_cd": decision["candidate_cd"], "current_cd": None,
-                             "candidate_aade": decision["candidate_aade"], "current_aade": None}
-    assert event.stage == "pipeline"
-    assert event.reason == decision["reason"]
+    assert (event.moved, event.preset, event.stage) == (True, "small", "pipeline")
+    assert event.metrics["current_cd"] is None and event.metrics["current_aade"] is None
+    assert event.metrics["candidate_cd"] > 0 and event.metrics["candidate_aade"] is not None
+    assert "candidate: SPFNet " in event.reason
+    decision = json.loads((out / "small-retrain" / "decision.json").read_text())
+    assert decision["alias"] == "production-small" and decision["production"] == event.version
     assert page.type == "markdown"
-    assert "# Retraining `small`: promoted the candidate" in page.data and decision["candidate"] in page.data
-    assert table.type == "table" and decision["candidate"] in table.data
+    assert "# Retraining `small`: promoted the candidate" in page.data and event.version in page.data
+    assert table.type == "table" and event.version in table.data and '"current"' not in table.data
     names = {task.name for task in tasks}
-    assert f"promote[production-small: candidate {decision['candidate'][:8]}]" in names
+    assert f"promote[production-small: candidate {event.version[:8]}]" in names
     assert any(name.startswith("train[tiny on dataset ") for name in names), names
     assert any(name.startswith("ingest[tiny (kitti-raw) as tiny-32x512]") for name in names), names
     assert any(entry.name.startswith("stages.") for entry in logs), {entry.name for entry in logs}
