@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from flows import DEFAULT_PRESET
-from flows.commands.reproduce import PRESET, STORE
+from flows.commands.reproduce import DRIVES, PRESET, STORE, training_sizes
 from flows.config_options import ConfigFile, Overrides, resolve
 
 DOT = typer.Option(None, help="Also write the graph in Graphviz DOT to this file.")
@@ -20,7 +20,7 @@ def register(app: typer.Typer) -> None:
         preset: str | None = PRESET,
         store: str = STORE,
         flow: str = typer.Option("reproduce", help="Flow: reproduce, scaling (the data-scaling study) or retrain (a first retraining)."),
-        drives: str = typer.Option("2,3", help="scaling: comma-separated training-set sizes (drives)."),
+        drives: str = DRIVES,
         seeds: int | None = typer.Option(None, help="Training seeds; default: the preset's."),
         dot: Path | None = DOT,
         png: Path | None = PNG,
@@ -33,15 +33,13 @@ def register(app: typer.Typer) -> None:
 
         if flow not in FLOWS:
             raise InputError(f"--flow: expected one of {', '.join(FLOWS)}, got {flow!r}")
-        try:
-            sizes = tuple(int(n) for n in drives.split(","))
-        except ValueError:
-            raise InputError(f"--drives: expected comma-separated drive counts such as 2,3, got {drives!r}") from None
+        sizes = training_sizes(drives)
         name, config = resolve("reproduce", preset, config_file, overrides, {"--seeds": ("seeds", seeds)},
                                DEFAULT_PRESET)
-        nodes = plan_flow(flow, name or "config", config, sizes, store)
+        title = name or "config"
+        nodes = plan_flow(flow, title, config, sizes, store)
         if dot is not None:
-            dot.write_text(graph_dot(flow, name or "config", nodes))
+            dot.write_text(graph_dot(flow, title, nodes))
         if png is not None:
-            png.write_bytes(graph_png(flow, name or "config", nodes))
-        typer.echo(graph_text(flow, name or "config", nodes), nl=False)
+            png.write_bytes(graph_png(flow, title, nodes))
+        typer.echo(graph_text(flow, title, nodes), nl=False)

@@ -21,6 +21,17 @@ SOURCE = typer.Option(None, help="Raw format of --raw-dir: kitti-raw (default) o
 OUT = typer.Option(DEFAULT_REPORTS, help="Folder for the human-readable reports.")
 NPROC = typer.Option(1, help="Training processes (torchrun).")
 DASK_ADDRESS = typer.Option(None, help="Dask scheduler address; default: a LocalCluster.")
+DRIVES = typer.Option("2,3", help="Comma-separated training-set sizes (drives) of the scaling study.")
+
+
+def training_sizes(drives: str) -> tuple[int, ...]:
+    """The training-set sizes of ``--drives`` (``2,3``); InputError naming the option otherwise."""
+    from stages.core.errors import InputError
+
+    try:
+        return tuple(int(n) for n in drives.split(","))
+    except ValueError:
+        raise InputError(f"--drives: expected comma-separated drive counts such as 2,3, got {drives!r}") from None
 
 
 def register(app: typer.Typer) -> None:
@@ -54,7 +65,7 @@ def register(app: typer.Typer) -> None:
     @app.command("scaling")
     def scaling(
         preset: str | None = PRESET,
-        drives: str = typer.Option("2,3", help="Comma-separated training-set sizes (drives)."),
+        drives: str = DRIVES,
         seeds: int | None = typer.Option(
             None, help="Training seeds per size (seed, seed + 1, ...; mean ± std over them); default: the preset's."),
         labelled_drives: int | None = typer.Option(
@@ -72,13 +83,9 @@ def register(app: typer.Typer) -> None:
         """Data-scaling study: CD, EMD and SPF2's AADE / AFDE on fixed test drives vs. training drives, K seeds
         per size; prints the table, then the report folder last. All cached: no Prefect, no Dask."""
         from flows.scaling import scaling_or_reuse
-        from stages.core.errors import InputError
         from stages.evaluate.scaling_report import FRONT_PAGE
 
-        try:
-            sizes = tuple(int(n) for n in drives.split(","))
-        except ValueError:
-            raise InputError(f"--drives: expected comma-separated drive counts such as 2,3, got {drives!r}") from None
+        sizes = training_sizes(drives)
         name, config = resolve("reproduce", preset, config_file, overrides, {"--source": ("source", source)},
                                DEFAULT_PRESET)
         study = scaling_or_reuse(preset=name, drives=sizes, config=config, store=store, raw_dir=raw_dir, out_dir=out,
