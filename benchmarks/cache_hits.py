@@ -5,7 +5,7 @@ Two cases, each timed as a user runs it (a fresh `spf2` process, wall clock from
 - `spf2 ingest` of the six real KITTI scans of ../shared/fixtures/real/kitti_odometry_scans (a
   folder source), rerun on a store that holds them: this code against the code of `--baseline`
   (git archive, each with its own store), side by side.
-- `spf2 reproduce --preset tiny` (what the command calls, `flows.reproduce.reproduce_or_reuse`),
+- `spf2 reproduce --preset tiny` (what the command calls, `flows.definitions.run_or_reuse`),
   rerun on a store that holds the whole run: versions resolved without Prefect or Dask, against the
   Prefect flow itself (`flows.prefect_flows.reproduce`, what the command ran before: a Prefect server
   and a Dask cluster even when all is cached), on the same store. The first, full run is timed too.
@@ -39,8 +39,8 @@ RESULTS = Path(__file__).resolve().parent / "results" / "cache_hits.json"
 SCANS = Path(REPO).parent / "shared" / "fixtures" / "real" / "kitti_odometry_scans"
 CLI = "from flows.cli import app; app()"
 _TINY = "PRESETS['tiny'].model_copy(update={'epochs': int(sys.argv[3]) or None})"
-COMMAND = ("import sys; from flows.reproduce import PRESETS, reproduce_or_reuse; "
-           f"reproduce_or_reuse(preset='tiny', config={_TINY}, store=sys.argv[1], out_dir=sys.argv[2])")
+COMMAND = ("import sys; from flows.definitions import run_or_reuse; from flows.reproduce import PRESETS; "
+           f"run_or_reuse('reproduce', preset='tiny', config={_TINY}, store=sys.argv[1], out_dir=sys.argv[2])")
 FLOW = ("import sys; from flows.prefect_flows import reproduce; from flows.reproduce import PRESETS; "
         f"reproduce(preset='tiny', config={_TINY}, store=sys.argv[1], out_dir=sys.argv[2])")
 

@@ -5,7 +5,7 @@ this code against the code of `--baseline` (git archive; ``none``: no such case)
 
 - `spf2 --help`: the CLI's own start-up (it imports no stage that needs torch, Dask or Prefect).
 - `spf2 reproduce` rerun on a store that holds the whole run (what the command calls,
-  `flows.reproduce.reproduce_or_reuse`): every version resolved under ``cache_only``; the stage modules
+  `flows.definitions.run_or_reuse`): every version resolved under ``cache_only``; the stage modules
   import torch, open3d, Dask and Prefect only in the code that builds. `--store` is a finished store of
   `--preset` (e.g. a copy of a `tiny` run's); `--small` uses the test flow setting (tests/flow_config.py
   SMALL) instead of the preset, `--epochs N` the preset with N SPFNet and detector epochs (the setting the
@@ -46,8 +46,8 @@ SETTING = ("import sys; sys.path.insert(0, 'tests'); from flows.reproduce import
            "config = __import__('flow_config').SMALL if sys.argv[3] == 'small' else PRESETS[sys.argv[3]]; "
            "config = config if sys.argv[4] == 'preset' else config.model_copy(update={'epochs': int(sys.argv[4]), "
            "'detector_epochs': int(sys.argv[4])}); ")
-RERUN = SETTING + ("from flows.reproduce import reproduce_or_reuse; "
-                   "reproduce_or_reuse(preset=sys.argv[3], config=config, store=sys.argv[1], out_dir=sys.argv[2], "
+RERUN = SETTING + ("from flows.definitions import run_or_reuse; "
+                   "run_or_reuse('reproduce', preset=sys.argv[3], config=config, store=sys.argv[1], out_dir=sys.argv[2], "
                    "raw_dir=sys.argv[5] or None)")
 FLOW_RERUN = SETTING + ("from flows.prefect_flows import reproduce; "
                         "reproduce(preset=sys.argv[3], config=config, store=sys.argv[1], out_dir=sys.argv[2], "

@@ -20,17 +20,13 @@ from dataclasses import dataclass
 from typing import Any, TypeVar
 
 from flows import DEFAULT_REPORTS
-from flows.reproduce import ReproduceConfig, resolve_setting, run_seeded
-from flows.retrain import SUFFIX as RETRAIN_SUFFIX
-from flows.retrain import retrain_pipeline
-from flows.scaling import SUFFIX as SCALING_SUFFIX
-from flows.scaling import scaling_pipeline
+from flows.definitions import DEFAULT_DRIVES, definition_of
+from flows.reproduce import ReproduceConfig, resolve_setting
 from flows.tasks import RUN_OPTIONS, Planned, stage_of
 from stages.core.config import DEFAULT_STORE
 
 T = TypeVar("T")
 
-FLOWS = ("reproduce", "scaling", "retrain")
 """The flows that can be planned. A retraining is planned as the first one (no production pipeline yet: which
 pipeline the alias points at is the store's)."""
 
@@ -86,20 +82,16 @@ class Planner:
         return self.made[key]
 
 
-def plan_flow(flow: str, preset: str, config: ReproduceConfig, drives: tuple[int, ...] = (2, 3),
+def plan_flow(flow: str, preset: str, config: ReproduceConfig, drives: tuple[int, ...] = DEFAULT_DRIVES,
               store: str = DEFAULT_STORE) -> list[Node]:
     """The stage runs of ``flow`` (``reproduce``, ``scaling`` over the training-set sizes ``drives``, or
-    ``retrain``) of the setting ``config`` named ``preset``, in call order; no artifact is read from ``store``,
-    nothing is built (the count of simulated drives in its raw folder is looked up)."""
+    ``retrain``, planned as a first retraining) of the setting ``config`` named ``preset``, in call order; no
+    artifact is read from ``store``, nothing is built (the count of simulated drives in its raw folder is
+    looked up)."""
+    definition = definition_of(flow)
     planner = Planner()
-    suffix = {"reproduce": "", "scaling": SCALING_SUFFIX, "retrain": RETRAIN_SUFFIX}[flow]
-    run = resolve_setting(preset, config, store, None, DEFAULT_REPORTS, suffix, builds=False)
-    if flow == "reproduce":
-        run_seeded(run, 1, None, planner)
-    elif flow == "scaling":
-        scaling_pipeline(run, drives, None, None, 1, None, planner)
-    else:
-        retrain_pipeline(run, 0, None, None, 1, None, planner)
+    run = resolve_setting(preset, config, store, None, DEFAULT_REPORTS, definition.suffix, builds=False)
+    definition.pipeline(run, 1, None, planner, **({"drives": drives} if "drives" in definition.options else {}))
     return planner.nodes
 
 

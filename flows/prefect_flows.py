@@ -1,9 +1,9 @@
 """The Prefect flows: reproduce (flows.reproduce), the data-scaling study (flows.scaling) and
-retraining (flows.retrain), each its pipeline run as Prefect task runs on a Dask cluster.
+retraining (flows.retrain), each its pipeline (flows.definitions) run as Prefect task runs on a Dask cluster.
 
 The only module of the flows that imports Prefect when it is imported: the commands first try the
-cached rerun of a flow (``*_or_reuse``, no Prefect and no Dask) and import this module only when
-something has to be built. ``retrain`` is also what ``spf2 retrain --cron`` serves
+cached rerun of a flow (``flows.definitions.run_or_reuse``, no Prefect and no Dask) and import this module
+only when something has to be built. ``retrain`` is also what ``spf2 retrain --cron`` serves
 (:func:`serve_retrain`) and what ``prefect.yaml`` deploys to a process work pool.
 
 What a run shows in Prefect: its name (``retrain-<preset>``; each task run ``<stage>[what it works
@@ -19,24 +19,16 @@ could not be resolved.
 
 import logging
 import re
-from collections.abc import Callable
-from typing import TypeVar
 
 from prefect import flow
 from prefect.artifacts import create_markdown_artifact, create_table_artifact
 
 from flows import DEFAULT_PRESET, DEFAULT_REPORTS
-from flows.reproduce import ReproduceConfig, RunSetting, publish_summary, resolve_setting, run_seeded
-from flows.retrain import SUFFIX as RETRAIN_SUFFIX
-from flows.retrain import publish_decision, retrain_pipeline
-from flows.scaling import SUFFIX as SCALING_SUFFIX
-from flows.scaling import scaling_pipeline
-from stages.core.compute import dask_client
+from flows.definitions import DEFAULT_DRIVES, run_on_dask
+from flows.reproduce import ReproduceConfig, RunSetting
 from stages.core.config import DEFAULT_STORE
 from stages.core.errors import InputError
 from stages.core.store import ArtifactStore
-
-T = TypeVar("T")
 
 PROJECT_LOGGERS = ("stages", "flows")
 SERVER_HINT = "start one with `prefect server start` and `export PREFECT_API_URL=http://127.0.0.1:4200/api`"
@@ -146,12 +138,6 @@ def publish_decision_artifacts(run: RunSetting, decision: dict[str, object]) -> 
                           description=f"held-out CD and SPF2 AADE of the pipelines retraining {run.preset} compared")
 
 
-def on_dask(dask_address: str | None, pipeline: Callable[[str], T]) -> T:
-    """``pipeline(address)`` on the Dask scheduler at ``dask_address``, or on a LocalCluster started for it."""
-    with dask_client(dask_address) as client:
-        return pipeline(dask_address or client.scheduler.address)
-
-
 @flow(name="spf2-reproduce", flow_run_name="reproduce-{preset}", log_prints=True)
 def reproduce(
     preset: str = DEFAULT_PRESET,
@@ -169,8 +155,7 @@ def reproduce(
 
     Returns the artifact versions of every stage and the report folder.
     """
-    run = resolve_setting(preset, config, store, raw_dir, out_dir)
-    summary = publish_summary(run, on_dask(dask_address, lambda address: run_seeded(run, nproc, address)))
+    run, summary = run_on_dask("reproduce", preset, config, store, raw_dir, out_dir, nproc, dask_address)
     publish_front_page("reproduce", run, str(summary["front_page"]))
     return summary
 
@@ -178,7 +163,7 @@ def reproduce(
 @flow(name="spf2-scaling", flow_run_name="scaling-{preset}", log_prints=True)
 def scaling(
     preset: str = DEFAULT_PRESET,
-    drives: tuple[int, ...] = (2, 3),
+    drives: tuple[int, ...] = DEFAULT_DRIVES,
     config: ReproduceConfig | None = None,
     store: str = DEFAULT_STORE,
     raw_dir: str | None = None,
@@ -192,8 +177,8 @@ def scaling(
     that many drives (it holds some out for validation), fine-tune the detector on its forecasts of the first
     ``labelled_drives`` training drives (None: the smallest size), and score CD, EMD and SPF2's AADE / AFDE on
     the fixed test drives."""
-    run = resolve_setting(preset, config, store, raw_dir, out_dir, SCALING_SUFFIX)
-    study = on_dask(dask_address, lambda address: scaling_pipeline(run, drives, seeds, labelled_drives, nproc, address))
+    run, study = run_on_dask("scaling", preset, config, store, raw_dir, out_dir, nproc, dask_address, drives=drives,
+                             seeds=seeds, labelled_drives=labelled_drives)
     publish_front_page("scaling", run, str(study["report"]))
     return study
 
@@ -218,11 +203,10 @@ def retrain(
     ``add_drives`` > 0 simulates that many more drives first; a missing raw folder is simulated from
     the preset; an existing one (real drives) is only read.
     """
-    run = resolve_setting(preset, config, store, raw_dir, out_dir, RETRAIN_SUFFIX)
-    decision = on_dask(dask_address,
-                       lambda address: retrain_pipeline(run, add_drives, alias, labelled_drives, nproc, address))
+    run, decision = run_on_dask("retrain", preset, config, store, raw_dir, out_dir, nproc, dask_address,
+                                add_drives=add_drives, alias=alias, labelled_drives=labelled_drives)
     publish_decision_artifacts(run, decision)
-    return publish_decision(run, decision)
+    return decision
 
 
 def require_api_server() -> str:

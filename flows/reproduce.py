@@ -5,7 +5,7 @@
 Only orchestration and the named end-to-end settings live here: which stage runs on which
 artifacts. The tasks (one stage entry point each) are in ``flows.tasks``, the Prefect flow that runs
 the pipeline (``reproduce``) in ``flows.prefect_flows``. The stages cache by content, so a rerun with
-nothing changed does no work (:func:`reproduce_or_reuse` then returns without importing Prefect or
+nothing changed does no work (``flows.definitions.run_or_reuse`` then returns without importing Prefect or
 starting Dask) and a run after new drives arrive redoes only what those drives change.
 """
 
@@ -18,12 +18,10 @@ from typing import Annotated, Any, NamedTuple
 
 from pydantic import AfterValidator, Field, field_validator
 
-from flows import DEFAULT_PRESET, DEFAULT_REPORTS
 from flows.spf2 import DetectorSetup, Forecasters, trajectory_pipelines
 from flows.tasks import (
     as_prefect_task,
     baseline_task,
-    cached_result,
     detect_task,
     evaluate_detections_task,
     evaluate_scans_task,
@@ -42,7 +40,7 @@ from flows.tasks import (
     train_task,
 )
 from stages.baselines.methods import LABELS, METHODS
-from stages.core.config import DEFAULT_STORE, StageParams, pick_preset
+from stages.core.config import StageParams, pick_preset
 from stages.core.config_files import config_yaml
 from stages.core.errors import InputError
 from stages.core.threads import ThreadCounts, apply_threads
@@ -451,44 +449,6 @@ def run_seeded(
     front_page = call(seeds_report_task, run.store, params, evaluations, run.report_dir)
     return {"seeds": {str(seed): summary for seed, summary in per_seed.items()}, "front_page": front_page,
             "report_dir": run.report_dir}
-
-
-def cached_run(
-    preset: str = DEFAULT_PRESET,
-    config: ReproduceConfig | None = None,
-    store: str = DEFAULT_STORE,
-    raw_dir: str | None = None,
-    out_dir: str = DEFAULT_REPORTS,
-) -> dict[str, object] | None:
-    """The summary of the ``reproduce`` flow when every artifact of the run is already in the store, else None.
-
-    Resolves each stage's version with the stage bodies called as plain functions under
-    ``cache_only`` (:func:`flows.tasks.cached_result`): no Prefect server, no Dask cluster, nothing
-    built (the report files are exported again).
-    """
-    run = resolve_setting(preset, config, store, raw_dir, out_dir, builds=False)
-    summary = cached_result(lambda call: run_seeded(run, 1, None, call))
-    return None if summary is None else publish_summary(run, summary)
-
-
-def reproduce_or_reuse(
-    preset: str = DEFAULT_PRESET,
-    config: ReproduceConfig | None = None,
-    store: str = DEFAULT_STORE,
-    raw_dir: str | None = None,
-    out_dir: str = DEFAULT_REPORTS,
-    nproc: int = 1,
-    dask_address: str | None = None,
-) -> dict[str, object]:
-    """The ``reproduce`` flow (flows.prefect_flows), but when everything is cached return at once without
-    Prefect or Dask."""
-    cached = cached_run(preset=preset, config=config, store=store, raw_dir=raw_dir, out_dir=out_dir)
-    if cached is not None:
-        return cached
-    from flows.prefect_flows import reproduce
-
-    return reproduce(preset=preset, config=config, store=store, raw_dir=raw_dir, out_dir=out_dir, nproc=nproc,
-                     dask_address=dask_address)
 
 
 def publish_summary(run: RunSetting, summary: dict[str, object]) -> dict[str, object]:

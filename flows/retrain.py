@@ -13,7 +13,7 @@ detector and the model's forecasts).
 
 Run it once (``spf2 retrain``) or on a schedule (``spf2 retrain --cron "0 3 * * *"`` serves the flow
 ``flows.prefect_flows.retrain`` with Prefect). Every stage is cached by content: with no new drives a run
-does no work, and :func:`retrain_or_reuse` decides without Prefect or Dask.
+does no work, and ``flows.definitions.run_or_reuse`` decides without Prefect or Dask.
 """
 
 from __future__ import annotations
@@ -23,13 +23,12 @@ import os
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
-from flows import DEFAULT_PRESET, DEFAULT_REPORTS, production_alias
+from flows import production_alias
 from flows.headline import LEARNED, detector_setup, pretrained_detector, spf2_trajectories, torch_threads
-from flows.reproduce import ReproduceConfig, RunSetting, resolve_setting
+from flows.reproduce import ReproduceConfig, RunSetting
 from flows.spf2 import DetectorSetup
 from flows.tasks import (
     as_prefect_task,
-    cached_result,
     current_pipeline_task,
     evaluate_scans_task,
     evaluate_trajectories_task,
@@ -42,7 +41,6 @@ from flows.tasks import (
     subsets_task,
     train_task,
 )
-from stages.core.config import DEFAULT_STORE
 from stages.core.errors import InputError
 from stages.core.store import ArtifactStore
 from stages.evaluate.promotion import CANDIDATE, CLUSTERING, CURRENT, PipelineParams, pipeline_parts
@@ -129,31 +127,6 @@ def retrain_pipeline(
     pipelines = {p: parts_by_pipeline[p].params().model_dump() for p in names}
     return {"dataset": dataset, "test_dataset": test_set, "labelled_dataset": labelled_set, **decision,
             "pipelines": pipelines, "trajectory_report": joint}
-
-
-def retrain_or_reuse(
-    preset: str = DEFAULT_PRESET,
-    config: ReproduceConfig | None = None,
-    store: str = DEFAULT_STORE,
-    raw_dir: str | None = None,
-    add_drives: int = 0,
-    alias: str | None = None,
-    out_dir: str = DEFAULT_REPORTS,
-    nproc: int = 1,
-    dask_address: str | None = None,
-    labelled_drives: int | None = None,
-) -> dict[str, object]:
-    """The ``retrain`` flow (flows.prefect_flows), but when nothing needs to be built (no new drives, the
-    pipeline and its evaluations cached) decide at once, without Prefect or Dask."""
-    run = resolve_setting(preset, config, store, raw_dir, out_dir, SUFFIX, builds=False)
-    decision = cached_result(lambda call: retrain_pipeline(run, add_drives, alias, labelled_drives, 1, None, call))
-    if decision is None:
-        from flows.prefect_flows import retrain
-
-        return retrain(preset=preset, config=config, store=store, raw_dir=raw_dir, add_drives=add_drives,
-                       alias=alias, out_dir=out_dir, nproc=nproc, dask_address=dask_address,
-                       labelled_drives=labelled_drives)
-    return publish_decision(run, decision)
 
 
 def publish_decision(run: RunSetting, decision: dict[str, object]) -> dict[str, object]:

@@ -8,7 +8,7 @@ labelled drives and the seed, so they are built once per seed whatever the sizes
 (stages.evaluate.scaling_report) gives every metric per size as mean ± std over the seeds, each seed's
 values, a plot and a closing note. Every stage is cached, so extending the study with a larger n or
 another seed builds only what is new. The Prefect flow is ``flows.prefect_flows.scaling``;
-:func:`scaling_or_reuse` returns a study that is all cached without Prefect or Dask.
+``flows.definitions.run_or_reuse`` returns a study that is all cached without Prefect or Dask.
 """
 
 from __future__ import annotations
@@ -17,7 +17,6 @@ import os
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
-from flows import DEFAULT_PRESET, DEFAULT_REPORTS
 from flows.headline import (
     LEARNED,
     REFERENCES,
@@ -27,11 +26,10 @@ from flows.headline import (
     spf2_trajectories,
     torch_threads,
 )
-from flows.reproduce import ReproduceConfig, RunSetting, resolve_setting
+from flows.reproduce import ReproduceConfig, RunSetting
 from flows.tasks import (
     as_prefect_task,
     baseline_task,
-    cached_result,
     evaluate_scans_task,
     evaluate_trajectories_task,
     forecast_task,
@@ -41,7 +39,6 @@ from flows.tasks import (
     subsets_task,
     train_task,
 )
-from stages.core.config import DEFAULT_STORE
 from stages.core.errors import InputError
 from stages.evaluate.scaling_report import ScalingReportParams, spf2_method
 from stages.simulate.stage import drive_count
@@ -151,27 +148,3 @@ def scaling_pipeline(
     return {"dataset": dataset, "test_dataset": test_set, "labelled_dataset": sets.labelled, "subsets": sets.subsets,
             "identity": identity_eval, "seeds": {str(seed): r for seed, r in zip(seed_list, runs, strict=True)},
             "report": report, "report_dir": report_dir}
-
-
-def scaling_or_reuse(
-    preset: str = DEFAULT_PRESET,
-    drives: tuple[int, ...] = (2, 3),
-    config: ReproduceConfig | None = None,
-    store: str = DEFAULT_STORE,
-    raw_dir: str | None = None,
-    out_dir: str = DEFAULT_REPORTS,
-    nproc: int = 1,
-    dask_address: str | None = None,
-    seeds: int | None = None,
-    labelled_drives: int | None = None,
-) -> dict[str, object]:
-    """The ``scaling`` flow (flows.prefect_flows), but when every artifact of the study is cached return it at
-    once, without Prefect or Dask."""
-    run = resolve_setting(preset, config, store, raw_dir, out_dir, SUFFIX, builds=False)
-    cached = cached_result(lambda call: scaling_pipeline(run, drives, seeds, labelled_drives, 1, None, call))
-    if cached is not None:
-        return cached
-    from flows.prefect_flows import scaling
-
-    return scaling(preset=preset, drives=drives, config=config, store=store, raw_dir=raw_dir, out_dir=out_dir,
-                   nproc=nproc, dask_address=dask_address, seeds=seeds, labelled_drives=labelled_drives)

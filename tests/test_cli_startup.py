@@ -28,9 +28,9 @@ def test_cli_imports_no_heavy_library() -> None:
 
 
 @pytest.mark.parametrize("code", [
-    "from flows.reproduce import cached_run, reproduce_or_reuse",
+    "from flows.definitions import cached, run_or_reuse",
     "import flows.tasks, flows.spf2",
-    "from flows.scaling import scaling_or_reuse",
+    "import flows.scaling, flows.retrain, flows.graph",
 ])
 def test_cached_path_defers_torch_open3d_dask_and_prefect(code: str) -> None:
     assert loaded(code, DEFERRED) == []

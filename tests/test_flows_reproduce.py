@@ -11,8 +11,9 @@ from pathlib import Path
 import pytest
 from flow_config import SMALL
 
+from flows.definitions import cached
 from flows.prefect_flows import reproduce
-from flows.reproduce import PRESETS, cached_run
+from flows.reproduce import PRESETS
 from stages.core.errors import InputError
 from stages.core.store import ArtifactStore
 from stages.simulate.stage import raw_drives_dir
@@ -86,12 +87,12 @@ def test_a_cached_rerun_needs_no_prefect_and_no_dask(run, monkeypatch, tmp_path)
 
     monkeypatch.setattr("dask.distributed.LocalCluster", no_cluster)
     before = {(a.version, a.manifest.created) for a in ArtifactStore(store_uri).ls()}
-    assert cached_run(preset="small", config=SMALL, store=store_uri, out_dir=str(root / "reports")) == summary
+    assert cached("reproduce", preset="small", config=SMALL, store=store_uri, out_dir=str(root / "reports")) == summary
     assert {(a.version, a.manifest.created) for a in ArtifactStore(store_uri).ls()} == before
     # a new store holds none of it: the first stage that would build stops the resolution, nothing is written
     raw = raw_drives_dir(store_uri, SMALL.simulate)
     fresh = tmp_path / "fresh"
-    assert cached_run(preset="small", config=SMALL, store=str(fresh), raw_dir=raw, out_dir=str(tmp_path)) is None
+    assert cached("reproduce", preset="small", config=SMALL, store=str(fresh), raw_dir=raw, out_dir=str(tmp_path)) is None
     assert not fresh.exists() or ArtifactStore(str(fresh)).ls() == []
 
 
@@ -100,8 +101,8 @@ def test_a_cached_rerun_imports_no_torch_dask_prefect_or_open3d(run, tmp_path):
     importing the libraries only builds need (what keeps it to a few seconds; benchmarks/startup.py)."""
     _, store_uri, _ = run
     heavy = ["torch", "open3d", "distributed", "prefect"]
-    code = ("import json, sys; from flow_config import SMALL; from flows.reproduce import cached_run; "
-            "summary = cached_run(preset='small', config=SMALL, store=sys.argv[1], out_dir=sys.argv[2]); "
+    code = ("import json, sys; from flow_config import SMALL; from flows.definitions import cached; "
+            "summary = cached('reproduce', preset='small', config=SMALL, store=sys.argv[1], out_dir=sys.argv[2]); "
             f"print(json.dumps([summary is not None, [n for n in {heavy!r} if n in sys.modules]]))")
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "tests")])}
     done = subprocess.run([sys.executable, "-c", code, store_uri, str(tmp_path)], env=env, cwd=ROOT,
@@ -115,8 +116,8 @@ def test_fresh_processes_give_the_same_bytes_and_seeds_a_spread(run, prefect_har
     both seeds a front page of mean ± std."""
     _, store_uri, _ = run
     other = tmp_path / "store"
-    code = ("import sys; from flow_config import SMALL; from flows.reproduce import reproduce_or_reuse; "
-            "reproduce_or_reuse(preset='small', config=SMALL.model_copy(update={'seeds': 2}), store=sys.argv[1], "
+    code = ("import sys; from flow_config import SMALL; from flows.definitions import run_or_reuse; "
+            "run_or_reuse('reproduce', preset='small', config=SMALL.model_copy(update={'seeds': 2}), store=sys.argv[1], "
             "out_dir=sys.argv[2])")
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "tests")])}
     done = subprocess.run([sys.executable, "-c", code, str(other), str(tmp_path / "reports")], env=env, cwd=ROOT,

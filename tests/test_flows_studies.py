@@ -12,12 +12,12 @@ from flow_config import SMALL
 from flow_trace import traced
 from spf2_cli import run_spf2
 
+from flows.definitions import run_or_reuse
 from flows.graph import plan_flow
 from flows.prefect_flows import retrain, scaling
 from flows.reproduce import resolve_setting
-from flows.retrain import retrain_or_reuse
 from flows.scaling import SUFFIX as SCALING_SUFFIX
-from flows.scaling import scaling_or_reuse, scaling_pipeline, study_sizes
+from flows.scaling import scaling_pipeline, study_sizes
 from stages.core.config_files import config_yaml
 from stages.core.errors import InputError
 from stages.core.store import ArtifactStore
@@ -129,9 +129,9 @@ def test_cached_reruns_need_no_prefect_and_no_dask_and_refit_nothing(studies, mo
     monkeypatch.setattr("flows.prefect_flows.retrain", refused("the retrain flow"))
     store = ArtifactStore(store_uri)
     before = {(a.version, a.manifest.created) for a in store.ls()}
-    assert scaling_or_reuse(preset="small", config=SMALL, drives=(3, 2), store=store_uri, out_dir=out,
-                            seeds=SEEDS) == study
-    decision = retrain_or_reuse(preset="small", config=LEARNED, store=store_uri, out_dir=out)
+    assert run_or_reuse("scaling", preset="small", config=SMALL, drives=(3, 2), store=store_uri, out_dir=out,
+                        seeds=SEEDS) == study
+    decision = run_or_reuse("retrain", preset="small", config=LEARNED, store=store_uri, out_dir=out)
     assert decision["candidate"] == second["candidate"] and decision["test_dataset"] == second["test_dataset"]
     assert decision["production"] == store.get("production-small").version == second["production"]
     assert {(a.version, a.manifest.created) for a in store.ls()} == before

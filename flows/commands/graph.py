@@ -28,7 +28,8 @@ def register(app: typer.Typer) -> None:
         overrides: Overrides = None,
     ) -> None:
         """Print every stage run of the flow (run name and the runs it reads) without building or reading anything."""
-        from flows.graph import FLOWS, graph_dot, graph_png, graph_text, plan_flow
+        from flows.definitions import FLOWS
+        from flows.graph import graph_dot, graph_png, graph_text, plan_flow
         from stages.core.errors import InputError
 
         if flow not in FLOWS:

@@ -51,12 +51,12 @@ def register(app: typer.Typer) -> None:
         overrides: Overrides = None,
     ) -> None:
         """Simulate, ingest, train, forecast, run baselines and evaluate; prints the report folder last."""
-        from flows.reproduce import reproduce_or_reuse
+        from flows.definitions import run_or_reuse
 
         name, config = resolve("reproduce", preset, config_file, overrides, {"--seeds": ("seeds", seeds), "--source": ("source", source)},
                                DEFAULT_PRESET)
-        summary = reproduce_or_reuse(
-            preset=name, config=config, store=store, raw_dir=raw_dir, out_dir=out, nproc=nproc,
+        summary = run_or_reuse(
+            "reproduce", preset=name, config=config, store=store, raw_dir=raw_dir, out_dir=out, nproc=nproc,
             dask_address=dask_address,
         )
         typer.echo(json.dumps(summary, indent=2))
@@ -82,14 +82,14 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Data-scaling study: CD, EMD and SPF2's AADE / AFDE on fixed test drives vs. training drives, K seeds
         per size; prints the table, then the report folder last. All cached: no Prefect, no Dask."""
-        from flows.scaling import scaling_or_reuse
+        from flows.definitions import run_or_reuse
         from stages.evaluate.scaling_report import FRONT_PAGE
 
         sizes = training_sizes(drives)
         name, config = resolve("reproduce", preset, config_file, overrides, {"--source": ("source", source)},
                                DEFAULT_PRESET)
-        study = scaling_or_reuse(preset=name, drives=sizes, config=config, store=store, raw_dir=raw_dir, out_dir=out,
-                                 nproc=nproc, dask_address=dask_address, seeds=seeds, labelled_drives=labelled_drives)
+        study = run_or_reuse("scaling", preset=name, drives=sizes, config=config, store=store, raw_dir=raw_dir, out_dir=out,
+                             nproc=nproc, dask_address=dask_address, seeds=seeds, labelled_drives=labelled_drives)
         with open(os.path.join(str(study["report_dir"]), FRONT_PAGE)) as page:
             typer.echo(page.read())
         typer.echo(study["report_dir"])
@@ -116,7 +116,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Ingest new drives, retrain SPFNet, re-fine-tune the detector on its forecasts, promote the pipeline if
         the rule (held-out CD and SPF2 AADE) says so; prints the decision."""
-        from flows.retrain import retrain_or_reuse
+        from flows.definitions import run_or_reuse
 
         name, config = resolve("reproduce", preset, config_file, overrides, {"--source": ("source", source)},
                                DEFAULT_PRESET)
@@ -128,6 +128,6 @@ def register(app: typer.Typer) -> None:
 
             serve_retrain(parameters, cron=cron)
             return
-        decision = retrain_or_reuse(**parameters)
+        decision = run_or_reuse("retrain", **parameters)
         typer.echo(json.dumps(decision, indent=2))
         typer.echo(decision["production"])
