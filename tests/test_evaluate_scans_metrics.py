@@ -9,6 +9,7 @@ import torch
 
 from stages.evaluate.scan_metrics import frame_metrics, row_seed
 from stages.evaluate.table1 import findings, setting_records, step_records, table1, table_markdown
+from stages.geometry.emd import EMD_POINTS
 
 
 def brute_cd(pred: np.ndarray, true: np.ndarray) -> tuple[float, float]:
@@ -34,7 +35,8 @@ def test_frame_metrics_match_brute_force_on_small_clouds(n: int) -> None:
 
 
 def test_known_shift_gives_cd_two_d_squared_and_emd_d() -> None:
-    grid = np.stack(np.meshgrid(np.arange(20.0), np.arange(20.0), np.arange(8.0)), -1).reshape(-1, 3)
+    grid = np.stack(np.meshgrid(np.arange(16.0), np.arange(16.0), np.arange(8.0)), -1).reshape(-1, 3)
+    assert len(grid) == EMD_POINTS  # the EMD of whole clouds (larger ones are subsampled independently)
     d = np.array([0.1, 0.2, -0.2])  # |d| = 0.3, smaller than half the 1 m spacing
     values = frame_metrics(grid + d, grid)
     assert values["cd"] == pytest.approx(2 * 0.09, rel=1e-9)

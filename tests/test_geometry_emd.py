@@ -29,12 +29,32 @@ def test_hand_computed_swap() -> None:
     assert emd(a, b) == pytest.approx(1.0)
 
 
-@pytest.mark.parametrize("size", [500, 20_000])
-def test_cloud_moved_by_d_has_emd_d(size: int) -> None:
+def test_cloud_moved_by_d_has_emd_d() -> None:
     rng = np.random.default_rng(1)
-    cloud = rng.uniform(-40, 40, size=(size, 3))
+    cloud = rng.uniform(-40, 40, size=(500, 3))  # fewer than n_points: no subsample
     d = np.array([0.3, -0.4, 1.2])
     assert emd(cloud, cloud + d, n_points=2048, seed=5) == pytest.approx(np.linalg.norm(d), abs=1e-9)
+
+
+def test_emd_depends_on_the_point_sets_not_their_order(real_fixtures) -> None:
+    """Two consecutive real HDL-64 scans (124k points each, so both are subsampled): shuffling either scan's
+    points leaves the EMD as it is (the protocol before 22 Dec gave 1.089 m, and 1.341 m shuffled)."""
+    scans = real_fixtures / "kitti_odometry_scans"
+    a, b = (np.fromfile(scans / f"00000{i}.bin", dtype=np.float32).reshape(-1, 4)[:, :3].astype(np.float64)
+            for i in (0, 1))
+    rng = np.random.default_rng(7)
+    value = emd(a, b)
+    assert emd(a[rng.permutation(len(a))], b) == value
+    assert emd(a, b[rng.permutation(len(b))]) == value
+    assert 1.2 < value < 1.5  # the independent subsamples' EMD (1.35 m measured)
+
+
+def test_two_subsamples_of_one_large_cloud_are_independent() -> None:
+    """Above n_points each cloud is sampled with its own stream: a cloud against itself scores above zero
+    (the estimator's floor), at or below n_points it is exact."""
+    cloud = np.random.default_rng(3).uniform(-40, 40, size=(5000, 3))
+    assert emd(cloud[:1000], cloud[:1000], n_points=1024) == 0.0
+    assert emd(cloud, cloud, n_points=1024) > 1.0
 
 
 def test_subsample_sizes_and_seed() -> None:

@@ -1,11 +1,19 @@
 """Earth Mover's distance between point clouds: exact one-to-one assignment on random subsamples.
 
-Protocol (the paper gives none): draw ``n_points`` (default 2,048) points of each cloud without
-replacement, each with a fresh generator of the same seed (so two clouds of equal size keep the
-same point indices; all points when a cloud has fewer; both subsamples have the size of the smaller
-cloud), solve the exact optimal assignment of the Euclidean distance matrix
-with the Hungarian method (``scipy.optimize.linear_sum_assignment``) and return the mean matched
-distance in metres. A cloud moved rigidly by a translation ``d`` therefore has an EMD of ``|d|``.
+Protocol (the paper gives none): put each cloud in a canonical order (sorted by x, then y, then z), draw
+``n_points`` (default 2,048) of its points without replacement, the two clouds with independent streams of
+one seed (all points when a cloud has fewer; both subsamples have the size of the smaller cloud), solve the
+exact optimal assignment of the Euclidean distance matrix with the Hungarian method
+(``scipy.optimize.linear_sum_assignment``) and return the mean matched distance in metres.
+
+So the value depends on the two point *sets* only, never on the order a sensor or a forecaster wrote the
+points in: permuting either cloud gives the same EMD. (The protocol before 22 Dec drew both subsamples
+with the same stream in stored order, which couples the draws of two clouds of similar size and order:
+on consecutive real HDL-64 scans it gave 1.05 m, and 1.34 m with the predicted scan's points shuffled, so a
+forecast that keeps the sensor's point order, the last scan itself, scored better than any other.)
+Clouds of at most ``n_points`` are not subsampled: there a cloud moved rigidly by ``d`` has an EMD of
+``|d|``. Larger clouds are compared through independent samples, so even two identical clouds score above
+zero (the estimator's floor at that sample size: 1.13 m at 2,048 points on a real HDL-64 scan).
 """
 
 from __future__ import annotations
@@ -36,14 +44,20 @@ def emd_exact(a: np.ndarray, b: np.ndarray) -> float:
     return float(cost[rows, cols].mean())
 
 
+def canonical(points: np.ndarray) -> np.ndarray:
+    """The rows of ``points`` (K, 3) sorted by x, then y, then z: one order for every ordering of a set."""
+    return points[np.lexsort((points[:, 2], points[:, 1], points[:, 0]))]
+
+
 def emd(pred: np.ndarray, true: np.ndarray, n_points: int = EMD_POINTS, seed: int = 0) -> float:
-    """EMD (m) between pred (P, 3) and true (T, 3) on seeded random subsamples of ``n_points`` each.
+    """EMD (m) between pred (P, 3) and true (T, 3) on independent seeded subsamples of their canonical orders.
 
     Both subsamples have ``min(n_points, P, T)`` points, so the assignment is one-to-one.
     """
     if len(pred) == 0 or len(true) == 0:
         raise ValueError(f"EMD needs two non-empty clouds, got {len(pred)} and {len(true)} points")
     n = min(n_points, len(pred), len(true))
-    pred_sub = subsample(pred, n, np.random.default_rng(seed))
-    true_sub = subsample(true, n, np.random.default_rng(seed))
+    pred_stream, true_stream = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
+    pred_sub = subsample(canonical(pred), n, pred_stream)
+    true_sub = subsample(canonical(true), n, true_stream)
     return emd_exact(pred_sub, true_sub)
