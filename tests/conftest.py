@@ -3,6 +3,11 @@
 With ``SPF2_TEST_MEMORY=<file>`` every test appends one JSON line to the file: its name, the resident memory
 of the pytest process after it (MB) and the largest peak of any process the session has started so far
 (MB, ``getrusage`` of the children): what benchmarks/suite_memory.py ranks to find the tests that hold most.
+
+The suite runs on pytest-xdist workers (``-n auto``, pyproject.toml; ``SPF2_TEST_WORKERS`` workers, default
+the smaller of 2 and the CPU count): each test module is one group that a single worker runs, so a module's
+fixtures are made once, and every module that uses the session's flow run (``small_run``) is in one group
+that runs first, so that run is made once and its long tests do not wait at the end.
 """
 
 from __future__ import annotations
@@ -15,6 +20,25 @@ from pathlib import Path
 import numpy as np
 import pytest
 from real_data import REAL, require
+
+SHARED_RUN_GROUP = "small-run"
+"""The xdist group of the modules that use ``small_run``."""
+
+
+def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
+    """Workers of ``-n auto``: ``SPF2_TEST_WORKERS``, else the smaller of 2 and the CPU count (each worker may
+    hold a flow run's 3-4 GB and start Dask or torchrun processes of its own)."""
+    return int(os.environ.get("SPF2_TEST_WORKERS", min(2, os.cpu_count() or 1)))
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Group the tests for xdist's ``loadgroup``: one group per module, one for the modules that use
+    ``small_run``, and those first (a stable sort: the order inside each stays as collected)."""
+    shared = {item.module.__name__ for item in items if "small_run" in item.fixturenames}
+    for item in items:
+        module = item.module.__name__
+        item.add_marker(pytest.mark.xdist_group(SHARED_RUN_GROUP if module in shared else module))
+    items.sort(key=lambda item: item.module.__name__ not in shared)
 
 
 @pytest.fixture(scope="session")
