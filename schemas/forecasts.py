@@ -89,11 +89,14 @@ def forecasts_table(
 
 
 def forecasts_arrays(table: pa.Table, source: str = "<forecasts>") -> dict[str, np.ndarray]:
-    """Decode a forecasts table: sequence/method (R,) object, ints (R,), seconds (R,), range/mask (R,H,W).
+    """Decode a forecasts table (`decode_forecasts`) on the grid of its own range-map spec (InputError
+    naming ``source`` if absent)."""
+    return decode_forecasts(table, spec_of(table.schema, source))
 
-    The grid size comes from the table's own range-map spec (InputError naming ``source`` if absent).
-    """
-    spec = spec_of(table.schema, source)
+
+def decode_forecasts(table: pa.Table, spec: RangeMapSpec) -> dict[str, np.ndarray]:
+    """Decode a forecasts table whose range maps follow ``spec``: sequence/method (R,) object, ints (R,),
+    seconds (R,) s, range (R,H,W) float32 metres, mask (R,H,W) bool."""
     height, width = spec.height, spec.width
     count = table.num_rows
 

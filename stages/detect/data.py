@@ -16,10 +16,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pyarrow.compute as pc
 
-from schemas.forecasts import forecasts_arrays, shard_names
-from schemas.tables import spec_of
 from stages.core.datasets import DatasetView, load_dataset
 from stages.core.errors import InputError
+from stages.core.forecasts import ForecastsView, forecasts_view
 from stages.core.sequences import (
     BoxSet,
     boxes_table,
@@ -102,16 +101,13 @@ def real_scans(sequence: Artifact, frame_stride: int = 1) -> list[LabelledScan]:
     return out
 
 
-def kept_origins(forecasts: Artifact, names: Collection[str], origin_stride: int) -> set[tuple[str, int]]:
+def kept_origins(forecasts: ForecastsView, names: Collection[str], origin_stride: int) -> set[tuple[str, int]]:
     """(sequence, origin frame) of every origin_stride-th forecast origin of each sequence in `names`
     (reads only the key columns of the forecasts shards)."""
     origins: dict[str, set[int]] = {}
-    for shard in shard_names(forecasts.files):
-        table = forecasts.read_table(shard, columns=["sequence", "origin_frame"])
-        for name, origin in zip(table.column("sequence").to_pylist(), table.column("origin_frame").to_pylist(),
-                                strict=True):
-            if name in names:
-                origins.setdefault(name, set()).add(int(origin))
+    for name, origin in forecasts.keys(["sequence", "origin_frame"]):
+        if name in names:
+            origins.setdefault(name, set()).add(int(origin))
     return {(name, origin) for name, frames in origins.items() for origin in sorted(frames)[::origin_stride]}
 
 
@@ -121,19 +117,17 @@ def forecast_scans(
     """The forecast scans of a forecasts artifact (unprojected range maps) paired with the true boxes
     of their frames; only sequences in `boxes`, only forecast steps in `steps` (None: all), every
     origin_stride-th origin of each sequence."""
-    kept = kept_origins(forecasts, boxes.keys(), origin_stride)
+    view = forecasts_view(forecasts)
+    kept = kept_origins(view, boxes.keys(), origin_stride)
     out = []
-    for shard in shard_names(forecasts.files):
-        table = forecasts.read_table(shard)
-        source = f"{forecasts.version}/{shard}"
-        spec = spec_of(table.schema, source)
-        arrays = forecasts_arrays(table, source)
-        for row in range(table.num_rows):
+    for shard in view.shards:
+        arrays = view.arrays(shard)
+        for row in range(len(arrays["step"])):
             name, step = str(arrays["sequence"][row]), int(arrays["step"][row])
             frame, origin = int(arrays["frame"][row]), int(arrays["origin_frame"][row])
             if (name, origin) not in kept or (steps is not None and step not in steps):
                 continue
-            points = unproject(arrays["range"][row], arrays["mask"][row], spec)
+            points = unproject(arrays["range"][row], arrays["mask"][row], view.spec)
             frame_boxes, categories = boxes_of_frame(boxes[name], frame)
             out.append(LabelledScan(name, frame, origin, step, points, frame_boxes, categories))
     return out

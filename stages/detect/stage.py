@@ -26,13 +26,12 @@ import pyarrow as pa
 from pydantic import BaseModel, Field
 
 from schemas.detections import DETECTIONS_FILE, DETECTIONS_SCHEMA, detections_table
-from schemas.forecasts import forecasts_arrays, shard_names
-from schemas.meta import DetectionsMeta, DetectorModelMeta, ForecastsMeta
-from schemas.tables import spec_of
+from schemas.meta import DetectionsMeta, DetectorModelMeta
 from stages.core.code_identity import code_identity
 from stages.core.compute import DaskParams, each_result, torch_device
 from stages.core.datasets import load_dataset
 from stages.core.errors import InputError
+from stages.core.forecasts import forecasts_view, load_forecasts
 from stages.core.sequences import frame_numbers, read_points_by_frame, sequence_name
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
 from stages.detect.base import Detector, ScanDetections
@@ -170,16 +169,13 @@ def detect_real_shard(store: ArtifactStore, params: DetectParams, ref: DetectorR
 def detect_forecast_shard(store: ArtifactStore, params: DetectParams, ref: DetectorRef, shard: ScanShard) -> pa.Table:
     """Detections in the forecast scans of one forecasts shard (rows of the chosen steps)."""
     detector = _cached_detector(store.uri, ref, torch_device(params.device))
-    forecasts = store.get(shard.artifact_version)
-    table = forecasts.read_table(shard.file)
-    source = f"{forecasts.version}/{shard.file}"
-    spec = spec_of(table.schema, source)
-    arrays = forecasts_arrays(table, source)
-    rows = [r for r in range(table.num_rows) if params.steps is None or int(arrays["step"][r]) in params.steps]
+    forecasts = load_forecasts(store, shard.artifact_version)
+    arrays = forecasts.arrays(shard.file)
+    rows = [r for r in range(len(arrays["step"])) if params.steps is None or int(arrays["step"][r]) in params.steps]
     tables = []
     for name in sorted({str(arrays["sequence"][r]) for r in rows}):
         mine = [r for r in rows if arrays["sequence"][r] == name]
-        scans = [unproject(arrays["range"][r], arrays["mask"][r], spec) for r in mine]
+        scans = [unproject(arrays["range"][r], arrays["mask"][r], forecasts.spec) for r in mine]
         found = detect_scans(detector, scans, params.batch_size)
         tables.append(_table(name, [int(arrays["frame"][r]) for r in mine],
                              [int(arrays["origin_frame"][r]) for r in mine], [int(arrays["step"][r]) for r in mine],
@@ -223,8 +219,9 @@ def run_detect(store: ArtifactStore, params: DetectParams, detector: str, scans_
         def task(shard: ScanShard) -> pa.Table:
             return detect_real_shard(store, params, ref, shard)
     elif scans.stage == "forecast":
-        kind, dataset_version = "forecast", scans.read_meta(ForecastsMeta).dataset
-        files = shard_names(scans.files)
+        forecasts = forecasts_view(scans)
+        kind, dataset_version = "forecast", forecasts.meta.dataset
+        files = forecasts.shards
         if not files:
             raise InputError(f"forecasts {scans.version} hold no forecasts shard")
         shards = [ScanShard(i, scans.version, file=name) for i, name in enumerate(files)]

@@ -17,14 +17,13 @@ import pyarrow as pa
 from pydantic import Field
 
 from schemas.ego import EGO_FILE, ego_table
-from schemas.forecasts import forecasts_arrays, shard_names
-from schemas.meta import EgoMeta, ForecastsMeta
-from schemas.rangemap_spec import RangeMapSpec
+from schemas.meta import EgoMeta
 from schemas.tables import frames_arrays
 from stages.core.code_identity import code_identity
 from stages.core.compute import DaskParams, each_result
 from stages.core.datasets import load_dataset
 from stages.core.errors import InputError
+from stages.core.forecasts import ForecastsView, load_forecasts
 from stages.core.sequences import read_frames_slice, read_points_by_frame
 from stages.core.shards import (
     Shard,
@@ -54,16 +53,13 @@ class EgoParams(DaskParams):
     registration: RegistrationConfig = RegistrationConfig()
 
 
-def _forecast_scans(forecasts: Artifact, sequence: str, origins: list[int], spec: RangeMapSpec) -> dict:
+def _forecast_scans(forecasts: ForecastsView, sequence: str, origins: list[int]) -> dict:
     """{(origin, step): forecast points (P, 3)} of one sequence's windows from a forecasts artifact."""
     out = {}
-    for name in shard_names(forecasts.files):
-        table = forecasts.read_table(name, filters=[("sequence", "=", sequence), ("origin_frame", "in", origins)])
-        if table.num_rows == 0:
-            continue
-        rows = forecasts_arrays(table, f"forecast {forecasts.version}/{name}")
+    for name in forecasts.shards:
+        rows = forecasts.arrays(name, filters=[("sequence", "=", sequence), ("origin_frame", "in", origins)])
         for origin, step, rng, mask in zip(rows["origin_frame"], rows["step"], rows["range"], rows["mask"], strict=True):
-            out[(int(origin), int(step))] = unproject(rng, mask, spec)
+            out[(int(origin), int(step))] = unproject(rng, mask, forecasts.spec)
     return out
 
 
@@ -78,9 +74,8 @@ def estimate_shard(store: ArtifactStore, params: EgoParams, forecasts_version: s
     needed = origins if forecasts_version else [frame_of[r - first] for w in shard.windows for r in w.future_rows]
     scans = read_points_by_frame(sequence, sorted(set(needed) | set(origins)))
     if forecasts_version:
-        forecasts = store.get(forecasts_version)
-        forecasts_meta = forecasts.read_meta(ForecastsMeta)
-        predicted = _forecast_scans(forecasts, name, origins, forecasts_meta.range_spec)
+        forecasts = load_forecasts(store, forecasts_version)
+        predicted = _forecast_scans(forecasts, name, origins)
     rows_origin, rows_step, motions = [], [], []
     for window, origin in zip(shard.windows, origins, strict=True):
         if forecasts_version:
@@ -96,7 +91,7 @@ def estimate_shard(store: ArtifactStore, params: EgoParams, forecasts_version: s
         motions.append(estimate_motions(sources, scans[origin], guess, params.registration))
         rows_origin += [origin] * len(sources)
         rows_step += list(range(1, len(sources) + 1))
-    source = forecasts_meta.method if forecasts_version else OBSERVED
+    source = forecasts.meta.method if forecasts_version else OBSERVED
     return ego_table([name] * len(rows_step), np.array(rows_origin), np.array(rows_step), source, np.concatenate(motions))
 
 
@@ -106,10 +101,10 @@ def run_estimate_ego(
     """Stage entry: ego motions of the forecast frames of every window (forecasts, or the true future scans)."""
     dataset = load_dataset(store, dataset_version)
     if forecasts_version is not None:
-        forecasts = store.get(forecasts_version)
-        if forecasts.read_meta(ForecastsMeta).dataset != dataset.version:
+        forecasts = load_forecasts(store, forecasts_version)
+        if forecasts.meta.dataset != dataset.version:
             raise InputError(
-                f"artifact {forecasts.stage}/{forecasts.version} is not a forecast of dataset {dataset.version}"
+                f"artifact {forecasts.artifact.stage}/{forecasts.version} is not a forecast of dataset {dataset.version}"
             )
     inputs = [dataset.artifact.version] + ([forecasts_version] if forecasts_version else [])
 

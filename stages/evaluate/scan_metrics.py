@@ -19,10 +19,10 @@ from typing import Literal
 
 import numpy as np
 
-from schemas.forecasts import forecasts_arrays
 from schemas.rangemap_spec import RangeMapSpec
-from schemas.tables import frames_arrays, spec_of
+from schemas.tables import frames_arrays
 from stages.core.errors import InputError
+from stages.core.forecasts import ForecastsView
 from stages.core.sequences import frames_table, read_points_by_frame
 from stages.core.store import Artifact
 from stages.geometry.emd import EMD_POINTS, emd
@@ -67,20 +67,19 @@ def frame_metrics(
     }
 
 
-def true_clouds(sequence: Artifact, frames: list[int], truth: Truth) -> dict[int, np.ndarray]:
-    """{frame: (T,3) true cloud} of a sequence artifact: raw scan or range-map reconstruction."""
+def true_clouds(sequence: Artifact, frames: list[int], truth: Truth, spec: RangeMapSpec) -> dict[int, np.ndarray]:
+    """{frame: (T,3) true cloud} of a sequence artifact: raw scan or range-map reconstruction (its dataset's
+    range-map spec ``spec``, the one every sequence of a dataset has)."""
     if truth == "points":
         return read_points_by_frame(sequence, frames)
-    table = frames_table(sequence, filters=[("frame", "in", sorted(set(frames)))])
-    spec = spec_of(table.schema, f"sequence {sequence.version} frames.parquet")
-    arrays = frames_arrays(table)
+    arrays = frames_arrays(frames_table(sequence, filters=[("frame", "in", sorted(set(frames)))]))
     return {
         int(f): unproject(arrays["range"][i], arrays["mask"][i], spec) for i, f in enumerate(arrays["frame"])
     }
 
 
 def score_shard(
-    forecast: Artifact,
+    forecast: ForecastsView,
     shard: str,
     sequences: dict[str, Artifact],
     dataset_spec: RangeMapSpec,
@@ -91,29 +90,28 @@ def score_shard(
 ) -> list[FrameScore]:
     """Score every row of one forecast shard whose origin frame is a multiple of ``origin_stride``.
 
-    ``sequences`` maps sequence names to their ingest artifacts. Raises InputError when the shard's
+    ``sequences`` maps sequence names to their ingest artifacts. Raises InputError when the forecast's
     range-map spec differs from the dataset's or a sequence is unknown.
     """
-    table = forecast.read_table(shard)
-    source = f"{forecast.stage}/{forecast.version}/{shard}"
-    spec = spec_of(table.schema, source)
+    source = f"{forecast.artifact.stage}/{forecast.version}/{shard}"
+    spec = forecast.spec
     if spec != dataset_spec:
         raise InputError(f"{source}: range-map spec {spec!r} does not match the dataset's {dataset_spec!r}")
-    rows = forecasts_arrays(table, source)
+    rows = forecast.arrays(shard)
     keep = np.flatnonzero(rows["origin_frame"] % origin_stride == 0)
     scores: list[FrameScore] = []
     for name in sorted(set(rows["sequence"][keep])):
         if name not in sequences:
             raise InputError(f"{source}: sequence {name!r} is not in the forecast's dataset")
         mine = keep[rows["sequence"][keep] == name]
-        truths = true_clouds(sequences[name], [int(f) for f in rows["frame"][mine]], truth)
+        truths = true_clouds(sequences[name], [int(f) for f in rows["frame"][mine]], truth, dataset_spec)
         for i in mine:
             scores.append(score_row(forecast, rows, int(i), spec, truths, emd_points, seed))
     return scores
 
 
 def score_row(
-    forecast: Artifact,
+    forecast: ForecastsView,
     rows: dict[str, np.ndarray],
     i: int,
     spec: RangeMapSpec,

@@ -16,14 +16,13 @@ from typing import TYPE_CHECKING
 import numpy as np
 from pydantic import Field
 
-import schemas.forecasts  # noqa: F401  (registers the forecasts schema for reading)
-from schemas.forecasts import forecasts_arrays, shard_names
-from schemas.meta import ForecastsMeta, ScanEvaluationMeta
+from schemas.meta import ScanEvaluationMeta
 from schemas.tables import frames_arrays
 from stages.core.code_identity import code_identity
 from stages.core.compute import DaskParams, each_result
 from stages.core.datasets import DatasetView, load_dataset
 from stages.core.errors import InputError
+from stages.core.forecasts import ForecastsView, forecasts_view
 from stages.core.sequences import frames_table, read_points_by_frame
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
 from stages.evaluate.scan_metrics import FrameScore, Truth, score_dicts, score_shard
@@ -64,11 +63,9 @@ class ScanEvalParams(DaskParams):
 
 @dataclass(frozen=True)
 class ForecastInput:
-    """A forecast artifact with its typed metadata, its shards, its dataset and the dataset's label in the report."""
+    """A forecast artifact (with its typed metadata and shards), its dataset and the dataset's label in the report."""
 
-    artifact: Artifact
-    meta: ForecastsMeta
-    shards: list[str]
+    forecasts: ForecastsView
     dataset: DatasetView
     label: str
 
@@ -84,28 +81,26 @@ def resolve_forecasts(store: ArtifactStore, versions: list[str]) -> list[Forecas
     """Load forecast artifacts and their datasets; InputError for a wrong stage, empty or mismatched one."""
     if not versions:
         raise InputError("no forecast artifact given")
-    artifacts = [store.get(v) for v in versions]
-    metas = [artifact.read_meta(ForecastsMeta) for artifact in artifacts]
+    views = [forecasts_view(store.get(v)) for v in versions]
     datasets: dict[str, DatasetView] = {}
-    for meta in metas:
-        if meta.dataset not in datasets:
-            datasets[meta.dataset] = load_dataset(store, meta.dataset)
+    for view in views:
+        if view.meta.dataset not in datasets:
+            datasets[view.meta.dataset] = load_dataset(store, view.meta.dataset)
     sources = [dataset_name(d.artifact) for d in datasets.values()]
     labels = {
         v: (s if sources.count(s) == 1 else f"{s}:{v[:6]}") for v, s in zip(datasets, sources, strict=True)
     }
     inputs = []
-    for artifact, meta in zip(artifacts, metas, strict=True):
-        dataset = datasets[meta.dataset]
-        shards = shard_names(artifact.files)
-        if not shards or not meta.rows:
-            raise InputError(f"forecast {artifact.version} ({meta.method}) is empty: no rows")
-        if meta.range_spec != dataset.spec:
+    for view in views:
+        dataset = datasets[view.meta.dataset]
+        if not view.shards or not view.meta.rows:
+            raise InputError(f"forecast {view.version} ({view.meta.method}) is empty: no rows")
+        if view.spec != dataset.spec:
             raise InputError(
-                f"forecast {artifact.version}: range-map spec {meta.range_spec!r} does not match its dataset "
+                f"forecast {view.version}: range-map spec {view.spec!r} does not match its dataset "
                 f"{dataset.version}'s {dataset.spec!r}"
             )
-        inputs.append(ForecastInput(artifact, meta, shards, dataset, labels[dataset.version]))
+        inputs.append(ForecastInput(view, dataset, labels[dataset.version]))
     return inputs
 
 
@@ -113,13 +108,13 @@ def score_all(params: ScanEvalParams, inputs: list[ForecastInput]) -> pd.DataFra
     """Score every shard of every forecast on Dask -> one row per scored frame (with a dataset column)."""
     import pandas as pd
 
-    tasks = [(fi, shard) for fi in inputs for shard in fi.shards]
+    tasks = [(fi, shard) for fi in inputs for shard in fi.forecasts.shards]
     rows: list[dict] = []
 
     def score(task: tuple[ForecastInput, str]) -> list[FrameScore]:
         """One Dask task: the frame scores of one shard of one forecast."""
         fi, shard = task
-        return score_shard(fi.artifact, shard, fi.dataset.by_name(), fi.dataset.spec, params.truth,
+        return score_shard(fi.forecasts, shard, fi.dataset.by_name(), fi.dataset.spec, params.truth,
                            params.emd_points, params.seed, params.origin_stride)
 
     with params.dask_client() as client:
@@ -148,8 +143,8 @@ def example_pictures(inputs: list[ForecastInput], frames: pd.DataFrame) -> dict[
         for fi in mine:
             found = _forecast_row(fi, sequence, origin, step)
             if found is not None:
-                ranges[fi.meta.method], mask = found
-                clouds[fi.meta.method] = unproject(ranges[fi.meta.method], mask, spec)
+                ranges[fi.forecasts.meta.method], mask = found
+                clouds[fi.forecasts.meta.method] = unproject(ranges[fi.forecasts.meta.method], mask, spec)
         seq_artifact = mine[0].dataset.by_name()[sequence]
         scans = read_points_by_frame(seq_artifact, [origin, frame])
         true_range = _true_range(seq_artifact, frame)
@@ -166,10 +161,9 @@ def _safe(label: str) -> str:
 def _forecast_row(fi: ForecastInput, sequence: str, origin: int, step: int) -> tuple[np.ndarray, np.ndarray] | None:
     """(range (H,W), mask (H,W)) of one forecasts row, or None when the forecast lacks it."""
     filters = [("sequence", "=", sequence), ("origin_frame", "=", origin), ("step", "=", step)]
-    for shard in fi.shards:
-        table = fi.artifact.read_table(shard, filters=filters)
-        if table.num_rows:
-            arrays = forecasts_arrays(table, f"forecast {fi.artifact.version}/{shard}")
+    for shard in fi.forecasts.shards:
+        arrays = fi.forecasts.arrays(shard, filters=filters)
+        if len(arrays["step"]):
             return arrays["range"][0], arrays["mask"][0]
     return None
 
@@ -191,8 +185,8 @@ def build_report(params: ScanEvalParams, inputs: list[ForecastInput], frames: pd
     table = table1(settings)
     sources = {}
     for fi in inputs:
-        method = fi.meta.method
-        sources[method] = ", ".join(filter(None, [sources.get(method), fi.artifact.version]))
+        method = fi.forecasts.meta.method
+        sources[method] = ", ".join(filter(None, [sources.get(method), fi.forecasts.version]))
     files = {
         "table1.md": table_markdown(table).encode(),
         "table1.csv": table_csv(table).encode(),
@@ -220,7 +214,7 @@ def run_evaluate_scans(store: ArtifactStore, params: ScanEvalParams, forecast_ve
             ScanEvaluationMeta(truth=params.truth, methods=sorted(frames["method"].unique()), frames=len(frames))
         )
 
-    artifact = store.run_stage(STAGE, code_identity(__name__), params, [fi.artifact.version for fi in inputs], build)
+    artifact = store.run_stage(STAGE, code_identity(__name__), params, [fi.forecasts.version for fi in inputs], build)
     if params.out_dir:
         artifact.export(params.out_dir)
     return artifact

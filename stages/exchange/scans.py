@@ -19,11 +19,9 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, ValidationError
 
-from schemas.forecasts import forecasts_arrays, shard_names
-from schemas.meta import ForecastsMeta
-from schemas.tables import spec_of
 from stages.core.datasets import load_dataset
 from stages.core.errors import InputError
+from stages.core.forecasts import forecasts_view
 from stages.core.sequences import frame_numbers, points_table
 from stages.core.store import Artifact, ArtifactStore
 from stages.geometry.rangemap import unproject
@@ -32,7 +30,6 @@ MANIFEST_FILE = "manifest.json"
 VELODYNE_DIR = "velodyne"
 LABELS_DIR = "label_2"
 CALIB_FILE = "calib.txt"
-KEY_COLUMNS = ["sequence", "origin_frame", "step", "frame"]
 
 
 class ExportedScan(BaseModel):
@@ -103,11 +100,9 @@ def scan_source(store: ArtifactStore, ref: str) -> ScanSource:
     artifact = store.get(ref)
     keys: list[tuple[str, int, int, int]] = []
     if artifact.stage == "forecast":
-        meta = artifact.read_meta(ForecastsMeta)
-        for name in shard_names(artifact.files):
-            table = artifact.read_table(name, columns=KEY_COLUMNS)
-            keys += zip(*(table.column(c).to_pylist() for c in KEY_COLUMNS), strict=True)
-        dataset, method = meta.dataset, meta.method
+        forecasts = forecasts_view(artifact)
+        keys += forecasts.keys()
+        dataset, method = forecasts.meta.dataset, forecasts.meta.method
     elif artifact.stage == "dataset":
         for name, sequence in load_dataset(store, artifact.version).by_name().items():
             frames = frame_numbers(sequence).tolist()
@@ -122,12 +117,11 @@ def scan_source(store: ArtifactStore, ref: str) -> ScanSource:
 
 def _forecast_points(artifact: Artifact) -> Iterator[tuple[tuple[str, int, int], np.ndarray]]:
     """(sequence, origin, step) and points (K, 4) float32 (intensity 0) of every forecast scan."""
-    for name in shard_names(artifact.files):
-        table = artifact.read_table(name)
-        source = f"{artifact.version}/{name}"
-        spec, arrays = spec_of(table.schema, source), forecasts_arrays(table, source)
-        for row in range(table.num_rows):
-            xyz = unproject(arrays["range"][row], arrays["mask"][row], spec)
+    forecasts = forecasts_view(artifact)
+    for name in forecasts.shards:
+        arrays = forecasts.arrays(name)
+        for row in range(len(arrays["step"])):
+            xyz = unproject(arrays["range"][row], arrays["mask"][row], forecasts.spec)
             key = (str(arrays["sequence"][row]), int(arrays["origin_frame"][row]), int(arrays["step"][row]))
             yield key, np.c_[xyz, np.zeros(len(xyz), np.float32)]
 
