@@ -15,10 +15,10 @@ from dataclasses import dataclass
 import numpy as np
 import pyarrow as pa
 
-from schemas.detections import DETECTIONS_FILE
-from schemas.forecasts import shard_names
 from schemas.meta import DetectionsMeta, ForecastsMeta
 from stages.core.datasets import load_dataset
+from stages.core.detections import read_detections
+from stages.core.forecasts import load_forecasts
 from stages.core.sequences import BoxSet, frames_table, read_points_by_frame, sequence_boxes
 from stages.core.store import Artifact, ArtifactStore
 from stages.evaluate.detection_metrics import EvalArea, EvaluatedFrame, ap_rows, evaluated_frame
@@ -64,20 +64,14 @@ def scanned(store: ArtifactStore, detections: Artifact, truth: dict[str, TruthSe
     meta = detections.read_meta(DetectionsMeta)
     if meta.forecasts is None:
         return [(name, f, 0, f) for name, seq in truth.items() for f in sorted(seq.points)]
-    scans = store.get(meta.forecasts)
-    rows = set()
-    for shard in shard_names(scans.files):
-        table = scans.read_table(shard, columns=["sequence", "origin_frame", "step", "frame"])
-        rows.update(zip(table.column("sequence").to_pylist(), table.column("origin_frame").to_pylist(),
-                        table.column("step").to_pylist(), table.column("frame").to_pylist(), strict=True))
-    return sorted(rows)
+    return sorted(set(load_forecasts(store, meta.forecasts).keys()))
 
 
 def evaluated_frames(store: ArtifactStore, detections: Artifact, truth: dict[str, TruthSequence], area: EvalArea,
                      steps: Sequence[int] | None = None) -> list[EvaluatedFrame]:
     """The EvaluatedFrame of every scan of a detections artifact (only forecast steps in `steps`, if given)."""
     detections.read_meta(DetectionsMeta)  # InputError unless a detections artifact
-    found = _detections_by_scan(detections.read_table(DETECTIONS_FILE))
+    found = _detections_by_scan(read_detections(detections))
     empty = (np.zeros((0, 7)), np.zeros(0, dtype=str), np.zeros(0))
     frames = []
     for name, origin, step, frame in scanned(store, detections, truth):

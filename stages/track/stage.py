@@ -35,7 +35,6 @@ import pyarrow as pa
 from pydantic import Field
 from tqdm import tqdm
 
-from schemas.ego import EGO_FILE, ego_motions_by_window
 from schemas.meta import EgoMeta, TracksMeta
 from schemas.tables import boxes_table
 from schemas.trajectories import (
@@ -50,6 +49,8 @@ from schemas.trajectories import (
 from stages.core.code_identity import code_identity
 from stages.core.config import StageParams
 from stages.core.datasets import load_dataset
+from stages.core.detections import detections_or_boxes
+from stages.core.ego_motions import read_ego_motions
 from stages.core.errors import InputError
 from stages.core.sequences import (
     BOX_COLUMNS,
@@ -68,7 +69,6 @@ from stages.track.sequences import track_sequence
 from stages.track.tracker import Tracker, TrackerConfig
 
 STAGE = "track"
-DETECTION_FILES = ("detections.parquet", "boxes.parquet")
 ORACLE_LABEL = "oracle: ground-truth boxes used as detections (upper bound, not a real pipeline)"
 
 
@@ -269,10 +269,7 @@ def detection_sets(table: pa.Table) -> dict[tuple[str, int], BoxSet]:
 def _read_detection_sets(store: ArtifactStore, version: str) -> tuple[str, dict[tuple[str, int], BoxSet]]:
     """(label, detection_sets) of a detections artifact; InputError when it holds no detections table."""
     art = store.get(version)
-    name = next((f for f in DETECTION_FILES if f in art.files), None)
-    if name is None:
-        raise InputError(f"detections artifact {art.version} has none of {DETECTION_FILES} (files: {art.files})")
-    return f"detections artifact {art.stage}/{art.version}", detection_sets(art.read_table(name))
+    return f"detections artifact {art.stage}/{art.version}", detection_sets(detections_or_boxes(art))
 
 
 def _detection_source(store: ArtifactStore, params: TrackParams, detections_version: str | None):
@@ -301,9 +298,7 @@ def _future_source(
         if ego_version is None:
             raise InputError("ego='estimated' needs an ego artifact version (stages.ego)")
         ego_art = store.get(ego_version)
-        if EGO_FILE not in ego_art.files:
-            raise InputError(f"artifact {ego_art.stage}/{ego_art.version} has no {EGO_FILE}")
-        by_window = ego_motions_by_window(ego_art.read_table(EGO_FILE))
+        by_window = read_ego_motions(ego_art)
         ego_label = f"ego: estimated ({ego_art.read_meta(EgoMeta).source} scans, ego artifact {ego_art.version})"
 
         def motions_of(seq, window):
