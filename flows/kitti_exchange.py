@@ -30,14 +30,14 @@ import pyarrow as pa
 
 from flows.commands.evaluate_detections import read_object_labels
 from flows.commands.evaluate_tracking import CAMERA_AXES
-from schemas.detections import DETECTIONS_FILE
 from schemas.meta import DetectionsMeta
-from schemas.trajectories import SEQUENCE_TRACKS_FILE
 from stages.core.config import DEFAULT_MAX_RANGE_M
+from stages.core.detections import read_detections
 from stages.core.errors import InputError
 from stages.core.sequences import BOX_COLUMNS
 from stages.core.store import Artifact, ArtifactStore
 from stages.core.textfile import read_text
+from stages.core.tracks import sequence_tracks
 from stages.detect.base import ScanDetections
 from stages.exchange.imported import ImportDetectionsParams, imported_table, run_import_detections
 from stages.exchange.scans import (
@@ -114,7 +114,7 @@ def export_detections(store: ArtifactStore, ref: str, out: Path, calib_path: Pat
     art = store.get(ref)
     meta = art.read_meta(DetectionsMeta)
     source = scan_source(store, meta.forecasts if meta.scans == "forecast" else meta.dataset)
-    groups = _by_scan(art.read_table(DETECTIONS_FILE))
+    groups = _by_scan(read_detections(art))
     text, calib = calib_text(calib_path)
     manifest = source.manifest().model_copy(update={"detections": art.version})
     from flows.detect_folder import kitti_object_lines  # imported on use: it loads the detectors (torch)
@@ -153,10 +153,7 @@ def _by_scan(table: pa.Table) -> dict[tuple[str, int, int], ScanDetections]:
 def export_tracks(store: ArtifactStore, ref: str, out: Path, calib_path: Path | None = None) -> list[str]:
     """`spf2 export tracks --format kitti`: the track artifact's whole-sequence tracks as one KITTI tracking
     result file per sequence (frame id type 0 0 alpha x1 y1 x2 y2 h w l x y z ry score) and its calib."""
-    art = store.get(ref)
-    if SEQUENCE_TRACKS_FILE not in art.files:
-        raise InputError(f"{art.stage}/{art.version} has no {SEQUENCE_TRACKS_FILE} (not a track artifact)")
-    cols = _columns(art.read_table(SEQUENCE_TRACKS_FILE))
+    cols = _columns(sequence_tracks(store.get(ref)))
     text, calib = calib_text(calib_path)
     from flows.detect_folder import image_box  # imported on use: it loads the detectors (torch)
     sequences = sorted(set(cols["sequence"].astype(str)))

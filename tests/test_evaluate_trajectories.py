@@ -259,7 +259,7 @@ def test_the_ground_truth_is_the_first_methods_and_must_be_shared(tmp_path):
     assert shared_ground_truth(store, {"C": c.version, "A": a.version}) == c.version
     moved = gt_table([("s1", 1, 1, 0.0, 0.0), ("s1", 1, 2, 1.0, 0.5)])
     d = make("d", {GROUND_TRUTH_FILE: moved, PREDICTIONS_FILE: PRED_A})
-    with pytest.raises(InputError, match=rf"method 'D' \(fixture/{d.version}\) has another gt_trajectories.parquet"
+    with pytest.raises(InputError, match=rf"method 'D' \(fixture/{d.version}\) has another ground truth"
                                          rf" than 'A' \(fixture/{a.version}\)"):
         shared_ground_truth(store, {"A": a.version, "B": b.version, "D": d.version})
     bare = make("bare", {PREDICTIONS_FILE: PRED_A})

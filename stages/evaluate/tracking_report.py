@@ -15,12 +15,12 @@ import numpy as np
 from pydantic import Field
 
 from schemas.meta import TrackingEvaluationMeta
-from schemas.trajectories import SEQUENCE_TRACKS_FILE
 from stages.core.code_identity import code_identity
 from stages.core.config import StageParams
 from stages.core.errors import InputError
 from stages.core.sequences import BoxSet, boxes_from_table, empty_boxes
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
+from stages.core.tracks import sequence_tracks
 from stages.evaluate.detection_metrics import EvalArea, evaluated_frame, in_area
 from stages.evaluate.detections import TruthSequence, load_truth
 from stages.evaluate.tracking_metrics import MIN_IOU, NUM_RECALLS, TrackedBoxes, evaluate_tracking
@@ -100,11 +100,7 @@ def tracking_table(report: dict) -> str:
 
 def _sequence_tracks(art: Artifact) -> dict[str, BoxSet]:
     """Whole-sequence tracks of a track artifact by sequence; InputError when it has none."""
-    if SEQUENCE_TRACKS_FILE not in art.files:
-        raise InputError(
-            f"artifact {art.stage}/{art.version} has no {SEQUENCE_TRACKS_FILE} (track detections, not GT boxes)"
-        )
-    return boxes_from_table(art.read_table(SEQUENCE_TRACKS_FILE))
+    return boxes_from_table(sequence_tracks(art))
 
 
 def run_evaluate_tracking(

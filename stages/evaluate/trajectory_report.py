@@ -11,12 +11,20 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from pydantic import BaseModel, ConfigDict, Field
 
-from schemas.manifest import FileEntry
 from schemas.meta import TrajectoryEvaluationMeta
-from schemas.trajectories import FUTURE_TRACKS_FILE, GROUND_TRUTH_FILE, PAST_TRACKS_FILE, PREDICTIONS_FILE
 from stages.core.code_identity import code_identity
 from stages.core.errors import InputError
 from stages.core.store import Artifact, ArtifactStore
+from stages.core.tracks import future_steps, future_tracks, has_future_tracks, past_tracks
+from stages.core.trajectories import (
+    ground_truth_sha256,
+    ground_truth_source,
+    ground_truth_table,
+    predictions_source,
+    predictions_table,
+    require_ground_truth,
+    require_predictions,
+)
 from stages.evaluate.trajectory_metrics import evaluate_trajectories
 
 STAGE = "evaluate-trajectories"
@@ -104,32 +112,21 @@ def shared_ground_truth(store: ArtifactStore, pred_versions: dict[str, str]) -> 
         raise InputError("no prediction artifacts given: no ground truth to choose")
     (first_name, first_version), *others = pred_versions.items()
     first = store.get(first_version)
-    _check_has(first, GROUND_TRUTH_FILE, first_name)
-    first_entry = _file_entry(first, GROUND_TRUTH_FILE)
+    require_ground_truth(first, f"method {first_name!r}: ")
+    first_sha256 = ground_truth_sha256(first)
     first_table = None
     for name, version in others:
         art = store.get(version)
-        _check_has(art, GROUND_TRUTH_FILE, name)
-        if _file_entry(art, GROUND_TRUTH_FILE).sha256 == first_entry.sha256:
+        require_ground_truth(art, f"method {name!r}: ")
+        if ground_truth_sha256(art) == first_sha256:
             continue
-        first_table = first_table if first_table is not None else first.read_table(GROUND_TRUTH_FILE)
-        if not art.read_table(GROUND_TRUTH_FILE).equals(first_table):
+        first_table = first_table if first_table is not None else ground_truth_table(first)
+        if not ground_truth_table(art).equals(first_table):
             raise InputError(
-                f"method {name!r} ({art.stage}/{art.version}) has another {GROUND_TRUTH_FILE} than "
+                f"method {name!r} ({art.stage}/{art.version}) has another ground truth than "
                 f"{first_name!r} ({first.stage}/{first.version}): methods must be scored on one ground truth"
             )
     return first.version
-
-
-def _check_has(art: Artifact, file_name: str, method: str) -> None:
-    """InputError naming the method and its artifact when the artifact lacks ``file_name``."""
-    if file_name not in art.files:
-        raise InputError(f"method {method!r}: artifact {art.stage}/{art.version} has no {file_name} (files: {art.files})")
-
-
-def _file_entry(art: Artifact, file_name: str) -> FileEntry:
-    """The manifest entry (size, sha256) of one payload file."""
-    return next(entry for entry in art.manifest.files if entry.name == file_name)
 
 
 def matched_shares(store: ArtifactStore, predictions: Artifact) -> list[float] | None:
@@ -137,14 +134,14 @@ def matched_shares(store: ArtifactStore, predictions: Artifact) -> list[float] |
     (the tracks alive at the origin) whose position at step k comes from a detection matched on the
     forecast scan of step k, not from the tracker's own prediction. None for a method whose predictions
     were not read off tracked future frames (detect-then-forecast)."""
-    tracks = next((a for a in map(store.get, predictions.inputs) if FUTURE_TRACKS_FILE in a.files), None)
+    tracks = next((a for a in map(store.get, predictions.inputs) if has_future_tracks(a)), None)
     if tracks is None:
         return None
-    past = tracks.read_table(PAST_TRACKS_FILE, columns=["sample", "track_id", "step"])
+    past = past_tracks(tracks, columns=["sample", "track_id", "step"])
     alive = int(np.count_nonzero(past.column("step").to_numpy() == 0))
-    future = tracks.read_table(FUTURE_TRACKS_FILE, columns=["step", "observed"])
+    future = future_tracks(tracks, columns=["step", "observed"])
     steps, observed = future.column("step").to_numpy(), future.column("observed").to_numpy(zero_copy_only=False)
-    num_steps = int(tracks.params["future"])
+    num_steps = future_steps(tracks)
     return [float(np.count_nonzero(observed[steps == k]) / alive) if alive else 0.0 for k in range(1, num_steps + 1)]
 
 
@@ -157,16 +154,16 @@ def run_evaluate_trajectories(
         raise InputError("run_evaluate_trajectories: no prediction artifacts given")
     gt_art = store.get(gt_version)
     pred_arts = {name: store.get(v) for name, v in pred_versions.items()}
-    for art, name in [(gt_art, GROUND_TRUTH_FILE), *[(a, PREDICTIONS_FILE) for a in pred_arts.values()]]:
-        if name not in art.files:
-            raise InputError(f"artifact {art.stage}/{art.version} has no {name} (files: {art.files})")
+    require_ground_truth(gt_art)
+    for art in pred_arts.values():
+        require_predictions(art)
 
     def build(writer) -> None:
-        sources = {"__gt__": f"{gt_art.version}/{GROUND_TRUTH_FILE}"}
-        sources.update({n: f"{a.version}/{PREDICTIONS_FILE}" for n, a in pred_arts.items()})
+        sources = {"__gt__": ground_truth_source(gt_art)}
+        sources.update({n: predictions_source(a) for n, a in pred_arts.items()})
         report = evaluate_trajectories(
-            gt_art.read_table(GROUND_TRUTH_FILE),
-            {n: a.read_table(PREDICTIONS_FILE) for n, a in pred_arts.items()},
+            ground_truth_table(gt_art),
+            {n: predictions_table(a) for n, a in pred_arts.items()},
             params.num_recalls,
             params.max_ade,
             sources=sources,

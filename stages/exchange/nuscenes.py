@@ -24,13 +24,13 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
-from schemas.detections import DETECTIONS_FILE
 from schemas.meta import DetectionsMeta, TracksMeta
-from schemas.trajectories import SEQUENCE_TRACKS_FILE
 from stages.core.datasets import load_dataset
+from stages.core.detections import read_detections
 from stages.core.errors import InputError
 from stages.core.sequences import BOX_COLUMNS, SequenceData, read_sequences
 from stages.core.store import ArtifactStore
+from stages.core.tracks import sequence_tracks
 
 LIDAR = "LIDAR_TOP"
 RESULT_META = {"use_camera": False, "use_lidar": True, "use_radar": False, "use_map": False, "use_external": False}
@@ -216,7 +216,7 @@ def detection_results(store: ArtifactStore, ref: str, dataroot: Path, version: s
     per origin for a frame, so they need ``step`` (forecast k): the boxes of the forecast k frames ahead."""
     art = store.get(ref)
     meta = art.read_meta(DetectionsMeta)
-    table = art.read_table(DETECTIONS_FILE)
+    table = read_detections(art)
     if meta.scans == "forecast":
         if step is None:
             raise InputError(f"detections {art.version} are of forecast scans, one set per origin for each frame: "
@@ -250,9 +250,7 @@ def tracking_results(store: ArtifactStore, ref: str, dataroot: Path,
     """The nuScenes tracking submission of a track artifact's whole-sequence tracks."""
     art = store.get(ref)
     meta = art.read_meta(TracksMeta)
-    if SEQUENCE_TRACKS_FILE not in art.files:
-        raise InputError(f"track artifact {art.version} has no {SEQUENCE_TRACKS_FILE}")
-    rows = _table_rows(art.read_table(SEQUENCE_TRACKS_FILE), True)
+    rows = _table_rows(sequence_tracks(art), True)
     sequences = {seq.name: seq for seq in read_sequences(load_dataset(store, meta.dataset))}
     with_velocity = {name: track_velocities(r, sequences[name]) for name, r in rows.items() if name in sequences}
     return _results(store, meta.dataset, with_velocity, keyframe_samples(dataroot, version), "tracking")

@@ -21,18 +21,13 @@ import pyarrow as pa
 from pydantic import Field
 
 from schemas.meta import TracksMeta, TrajectoriesMeta
-from schemas.trajectories import (
-    FUTURE_TRACKS_FILE,
-    GROUND_TRUTH_FILE,
-    NUM_PAST_KEY,
-    PAST_TRACKS_FILE,
-    PREDICTIONS_FILE,
-    trajectories_table,
-)
+from schemas.trajectories import GROUND_TRUTH_FILE, NUM_PAST_KEY, PREDICTIONS_FILE, trajectories_table
 from stages.core.code_identity import code_identity
 from stages.core.config import StageParams
 from stages.core.errors import InputError
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
+from stages.core.tracks import future_steps, future_tracks, past_tracks, require_tracks
+from stages.core.trajectories import ground_truth_table
 from stages.trajectories.examples import past_tracks_arrays
 from stages.trajectories.forecasters import constant_velocity, fill_past, tracked_future
 from stages.trajectories.train import load_forecaster
@@ -110,17 +105,14 @@ def run_forecast_tracks(
     def build(writer: ArtifactWriter) -> None:
         tracks_art = store.get(tracks_version)
         tracks_meta = tracks_art.read_meta(TracksMeta)
-        needed = (PAST_TRACKS_FILE, GROUND_TRUTH_FILE) + ((FUTURE_TRACKS_FILE,) if params.forecaster == "tracked" else ())
-        for name in needed:
-            if name not in tracks_art.files:
-                raise InputError(f"artifact {tracks_art.stage}/{tracks_art.version} has no {name}")
-        table = tracks_art.read_table(PAST_TRACKS_FILE)
-        gt = tracks_art.read_table(GROUND_TRUTH_FILE)
+        require_tracks(tracks_art, future=params.forecaster == "tracked")
+        table = past_tracks(tracks_art)
+        gt = ground_truth_table(tracks_art)
         num_past = int((table.schema.metadata or {})[NUM_PAST_KEY])
-        num_steps = int(tracks_art.params["future"])
+        num_steps = future_steps(tracks_art)
         model = load_forecaster(store, model_version) if params.forecaster == "lstm" else None
         if params.forecaster == "tracked":
-            both = pa.concat_tables([table, tracks_art.read_table(FUTURE_TRACKS_FILE).cast(table.schema)])
+            both = pa.concat_tables([table, future_tracks(tracks_art).cast(table.schema)])
             samples, ids, xy, valid = past_tracks_arrays(both, num_past, num_steps)
             pred = tracked_future(xy, valid, num_past, params.fit_frames)
         else:

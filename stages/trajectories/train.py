@@ -16,13 +16,14 @@ import numpy as np
 from pydantic import Field
 
 from schemas.meta import TracksMeta, TrajectoryModelMeta
-from schemas.trajectories import GROUND_TRUTH_FILE, PAST_TRACKS_FILE
 from stages.core.code_identity import code_identity
 from stages.core.config import StageParams
 from stages.core.datasets import load_dataset
 from stages.core.errors import InputError
 from stages.core.sequences import BoxSet, read_sequences
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
+from stages.core.tracks import past_tracks, require_tracks
+from stages.core.trajectories import ground_truth_table
 from stages.core.weights import load_weights
 from stages.trajectories.examples import gt_examples, track_examples
 from stages.trajectories.lstm_config import LSTMConfig, TrainConfig
@@ -135,9 +136,7 @@ def run_train_trajectory_forecaster_on_tracks(
     """
     tracks_art = store.get(tracks_version)
     dataset_version = tracks_art.read_meta(TracksMeta).dataset
-    for name in (PAST_TRACKS_FILE, GROUND_TRUTH_FILE):
-        if name not in tracks_art.files:
-            raise InputError(f"artifact {tracks_art.stage}/{tracks_art.version} has no {name}")
+    require_tracks(tracks_art)
     for field in ("past", "future", "stride"):
         if getattr(params, field) != tracks_art.params.get(field):
             raise InputError(
@@ -149,11 +148,11 @@ def run_train_trajectory_forecaster_on_tracks(
                          "train on tracks whose ground truth is the dataset's boxes")
 
     def build(writer: ArtifactWriter) -> None:
-        past_tracks = tracks_art.read_table(PAST_TRACKS_FILE)
+        past = past_tracks(tracks_art)
         sequences = read_sequences(load_dataset(store, dataset_version))
         gt_boxes = {seq.name: seq.boxes for seq in sequences}  # the track stage's ground truth of a dataset
         origin_gt: dict[str, BoxSet] = {}
-        for sample in set(past_tracks.column("sample").to_pylist()):
+        for sample in set(past.column("sample").to_pylist()):
             sequence, frame = sample.rsplit(":", 1)
             if sequence not in gt_boxes:
                 raise InputError(
@@ -162,8 +161,8 @@ def run_train_trajectory_forecaster_on_tracks(
                 )
             origin_gt[sample] = gt_boxes[sequence].select(gt_boxes[sequence].frames == int(frame))
         examples = track_examples(
-            past_tracks,
-            tracks_art.read_table(GROUND_TRUTH_FILE),
+            past,
+            ground_truth_table(tracks_art),
             origin_gt,
             params.past,
             params.future,
