@@ -9,7 +9,7 @@ each sequence artifact, for the stages that work on boxes and poses (track, traj
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pyarrow as pa
@@ -17,6 +17,9 @@ import pyarrow as pa
 from stages.core.datasets import BOXES_FILE, FRAMES_FILE, POINTS_FILE, DatasetView
 from stages.core.errors import InputError
 from stages.core.store import Artifact
+
+if TYPE_CHECKING:
+    import pyarrow.parquet as pq
 
 BOX_COLUMNS = ("x", "y", "z", "l", "w", "h", "yaw")
 
@@ -96,6 +99,21 @@ def points_table(sequence: Artifact, columns: list[str] | None = None, filters: 
 def boxes_table(sequence: Artifact, columns: list[str] | None = None) -> pa.Table:
     """Rows of a sequence's boxes table (sequence, frame, track_id, category, x y z l w h yaw)."""
     return sequence.read_table(BOXES_FILE, columns=columns)
+
+
+def frames_row_group(
+    sequence: Artifact, group: int, columns: list[str], metadata: pq.FileMetaData | None = None
+) -> tuple[pa.Table, pq.FileMetaData]:
+    """Row group ``group`` of a sequence's frames table (``columns`` of it) and the file's Parquet metadata
+    (pass it back as ``metadata`` to skip re-reading the footer)."""
+    return sequence.read_row_group(FRAMES_FILE, group, columns, metadata)
+
+
+def points_row_group(
+    sequence: Artifact, group: int, columns: list[str], metadata: pq.FileMetaData | None = None
+) -> tuple[pa.Table, pq.FileMetaData]:
+    """Row group ``group`` of a sequence's points table and the file's Parquet metadata (see `frames_row_group`)."""
+    return sequence.read_row_group(POINTS_FILE, group, columns, metadata)
 
 
 def frame_numbers(sequence: Artifact) -> np.ndarray:

@@ -21,9 +21,10 @@ from pydantic import Field
 from schemas.meta import ScalingMeta, SequenceMeta
 from stages.core.code_identity import code_identity
 from stages.core.config import StageParams
-from stages.core.datasets import FRAMES_FILE, load_dataset
+from stages.core.datasets import load_dataset
 from stages.core.errors import InputError
 from stages.core.plots import pyplot
+from stages.core.sequences import frames_table
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
 from stages.evaluate.trajectory_report import REPORT_FILE as TRAJECTORY_REPORT
 
@@ -89,7 +90,7 @@ def driving_hours(store: ArtifactStore, dataset: str) -> float:
     seconds = 0.0
     for sequence in load_dataset(store, dataset).sequences:
         frames = sequence.read_meta(SequenceMeta).num_frames
-        stamps = sequence.read_table(FRAMES_FILE, columns=["timestamp"]).column("timestamp").to_numpy()
+        stamps = frames_table(sequence, columns=["timestamp"]).column("timestamp").to_numpy()
         seconds += frames * float(np.median(np.diff(stamps))) if stamps.size > 1 else 0.0
     return seconds / 3600.0
 

@@ -17,9 +17,9 @@ from collections.abc import Callable
 import numpy as np
 
 from schemas.tables import spec_of
-from stages.core.datasets import FRAMES_FILE, POINTS_FILE, DatasetView
+from stages.core.datasets import DatasetView
 from stages.core.errors import InputError
-from stages.core.sequences import frames_table
+from stages.core.sequences import frames_row_group, frames_table, points_row_group
 from stages.core.store import Artifact
 
 
@@ -61,8 +61,8 @@ class SequenceFile:
         self.source = f"sequence artifact {artifact.version}"
         self.artifact, self.cache = artifact, cache
         light = frames_table(artifact, columns=["sequence", "frame", "timestamp", "num_points"])
-        _, self.frames_meta = artifact.read_row_group(FRAMES_FILE, 0, ["frame"])
-        _, self.points_meta = artifact.read_row_group(POINTS_FILE, 0, ["frame"])
+        _, self.frames_meta = frames_row_group(artifact, 0, ["frame"])
+        _, self.points_meta = points_row_group(artifact, 0, ["frame"])
         if light.num_rows == 0:
             raise InputError(f"{self.source}: frames.parquet has no rows")
         self.name = light.column("sequence")[0].as_py()
@@ -105,7 +105,7 @@ class SequenceFile:
     def _frame_group(self, group: int) -> tuple[np.ndarray, ...]:
         """(ranges (n, H, W) float32, masks (n, H, W) bool) of frames row group `group`, file order."""
         def load() -> tuple[np.ndarray, ...]:
-            table, _ = self.artifact.read_row_group(FRAMES_FILE, group, ["range", "mask"], self.frames_meta)
+            table, _ = frames_row_group(self.artifact, group, ["range", "mask"], self.frames_meta)
             shape = (table.num_rows, self.height, self.width)
             ranges = np.array(table.column("range").combine_chunks().flatten(), dtype=np.float32).reshape(shape)
             masks = np.array(table.column("mask").combine_chunks().flatten(), dtype=bool).reshape(shape)
@@ -129,7 +129,7 @@ class SequenceFile:
 
     def _point_group(self, group: int) -> tuple[np.ndarray, ...]:
         def load() -> tuple[np.ndarray, ...]:
-            table, _ = self.artifact.read_row_group(POINTS_FILE, group, ["x", "y", "z"], self.points_meta)
+            table, _ = points_row_group(self.artifact, group, ["x", "y", "z"], self.points_meta)
             xyz = np.stack([table.column(c).to_numpy() for c in ("x", "y", "z")], axis=1).astype(np.float32)
             return (xyz,)
         return self.cache.get((f"{self.source}/points", group), load)
