@@ -27,7 +27,7 @@ from schemas.rangemap_spec import RangeMapSpec
 from schemas.tables import repeated_strings, spec_of
 from stages.core.code_identity import CodeIdentity
 from stages.core.errors import InputError
-from stages.core.store import Artifact, ArtifactStore, ArtifactWriter, TableSink
+from stages.core.store import Artifact, ArtifactStore, ArtifactWriter, TableSink, TypedArtifact
 
 STAGE = "dataset"
 SEQUENCE_STAGE = "ingest"
@@ -44,16 +44,10 @@ POINTS_GROUP_ROWS = 1 << 17
 
 
 @dataclass(frozen=True)
-class DatasetView:
+class DatasetView(TypedArtifact[DatasetMeta]):
     """A dataset artifact, its typed metadata and its sequence artifacts (in dataset order)."""
 
-    artifact: Artifact
-    meta: DatasetMeta
     sequences: list[Artifact]
-
-    @property
-    def version(self) -> str:
-        return self.artifact.version
 
     @property
     def spec(self) -> RangeMapSpec:

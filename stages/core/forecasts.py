@@ -19,23 +19,17 @@ import pyarrow as pa
 from schemas.forecasts import decode_forecasts, shard_names
 from schemas.meta import ForecastsMeta
 from schemas.rangemap_spec import RangeMapSpec
-from stages.core.store import Artifact, ArtifactStore
+from stages.core.store import Artifact, ArtifactStore, TypedArtifact
 
 KEY_COLUMNS = ("sequence", "origin_frame", "step", "frame")
 """The columns that name a forecast scan: sequence, origin frame t0, step k, frame t0 + k."""
 
 
 @dataclass(frozen=True)
-class ForecastsView:
+class ForecastsView(TypedArtifact[ForecastsMeta]):
     """A forecast artifact, its typed metadata and its shard files (in shard order)."""
 
-    artifact: Artifact
-    meta: ForecastsMeta
     shards: list[str]
-
-    @property
-    def version(self) -> str:
-        return self.artifact.version
 
     @property
     def spec(self) -> RangeMapSpec:

@@ -36,8 +36,9 @@ import os
 import re
 import uuid
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from datetime import UTC, datetime
-from typing import Annotated, Any, BinaryIO, TypeVar
+from typing import Annotated, Any, BinaryIO, Generic, TypeVar
 
 import fsspec
 import pyarrow as pa
@@ -432,6 +433,18 @@ class Artifact:
 
     def __repr__(self) -> str:
         return f"Artifact({self.stage}/{self.version})"
+
+
+@dataclass(frozen=True)
+class TypedArtifact(Generic[MetaT]):
+    """An artifact and its typed metadata (read once): the base of the readers' views of an artifact kind."""
+
+    artifact: Artifact
+    meta: MetaT
+
+    @property
+    def version(self) -> str:
+        return self.artifact.version
 
 
 def parquet_options(schema: pa.Schema) -> dict[str, Any]:
