@@ -1,7 +1,7 @@
 """Tracking evaluation stage: whole-sequence tracks of track artifacts against a dataset's GT boxes.
 
 Input: a dataset artifact (its ``boxes`` tables are the ground truth) and one or more track
-artifacts holding ``sequence_tracks.parquet`` (a ``boxes`` table with track ids, each box in its
+artifacts holding whole-sequence tracks (stages.core.tracks: a ``boxes`` table with track ids, each box in its
 frame's sensor frame; the track stage writes it when it tracks detections). Output:
 ``tracking_metrics.json`` (CLEAR-MOT and sAMOTA / AMOTA / AMOTP per method and category) and
 ``tracking.md`` (the table of the front page).

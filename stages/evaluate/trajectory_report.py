@@ -103,7 +103,7 @@ def write_report(report: dict, out_json: str | Path, out_png: str | Path | None 
 def shared_ground_truth(store: ArtifactStore, pred_versions: dict[str, str]) -> str:
     """The artifact whose ground truth scores every method: the first method's, in the given order.
 
-    Every trajectories artifact carries the ground truth of its own samples (`gt_trajectories.parquet`);
+    Every trajectories artifact carries the ground truth of its own samples (stages.core.trajectories);
     methods are comparable only on one ground truth, so every other method's must be the same table
     (same file, or the same rows). InputError naming the first method whose ground truth differs, or
     one without a ground truth.
@@ -148,8 +148,8 @@ def matched_shares(store: ArtifactStore, predictions: Artifact) -> list[float] |
 def run_evaluate_trajectories(
     store: ArtifactStore, params: TrajectoryEvalParams, gt_version: str, pred_versions: dict[str, str]
 ) -> Artifact:
-    """Stage entry: evaluate method artifacts (their `trajectories.parquet`) against the ground truth
-    (`gt_trajectories.parquet` of `gt_version`) -> artifact with the JSON report and the plot."""
+    """Stage entry: evaluate method artifacts (their predicted trajectories) against the ground
+    truth of `gt_version` (stages.core.trajectories) -> artifact with the JSON report and the plot."""
     if not pred_versions:
         raise InputError("run_evaluate_trajectories: no prediction artifacts given")
     gt_art = store.get(gt_version)

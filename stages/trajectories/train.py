@@ -130,7 +130,7 @@ def run_train_trajectory_forecaster_on_tracks(
     Each track alive at a sample's origin is associated with a GT object at the origin (Hungarian on
     centre distance, gate `params.gate_m`); its example is the tracker's past, filled as the
     forecasting stage fills it, and that object's GT future from the artifact's
-    `gt_trajectories.parquet`. Unmatched tracks, and matched ones whose object leaves before step N,
+    ground-truth trajectories. Unmatched tracks, and matched ones whose object leaves before step N,
     are not examples (counts in `association.json`). Validation holds out whole drives. Inputs: the
     tracks artifact and its dataset (GT boxes at the origins).
     """
