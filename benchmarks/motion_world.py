@@ -18,9 +18,14 @@ Reported per drive and overall (overall = mean over every scored (origin, step))
 - ego motion from the oxts poses: share of frames moving (speed > 0.5 m/s, central differences; target
   >= 0.8) and the speed distribution over moving frames;
 - realism: oracle constant-velocity AADE at 1 s on the Car tracks, world frame (target 0.03-0.15 m) and
-  ego-relative (target 0.037-0.15 m), from benchmarks/traffic_stats.py on the same written drives.
+  ego-relative (target 0.037-0.15 m), from benchmarks/traffic_stats.py on the same written drives;
+- with `--emd-points K` (> 0), the EMD (m) of each method over steps 1..N on K-point subsamples with the
+  project's protocol (stages/geometry/emd.py: canonical order, independent streams) beside the protocol it
+  replaced on 22 Dec (`coupled_emd`: both subsamples drawn with one stream in stored order), so the two say
+  whether the world rewards motion on EMD too, and how much the old draws favoured the last scan.
 
     python benchmarks/motion_world.py --preset bench-world [--drives 4] [--stride 5] [--range-map tiny-32x512]
+                                      [--emd-points 2048]
 
 Writes JSON to stdout and benchmarks/results/motion_world_<preset>.json.
 """
@@ -42,7 +47,9 @@ import numpy as np
 from traffic_stats import MOVING_SPEED, cv_predictability, read_tracks
 
 from stages.baselines.methods import MethodConfig, forecast_scans
-from stages.evaluate.scan_metrics import chamfer_np
+from stages.evaluate.scan_metrics import row_seed
+from stages.geometry.distances import chamfer_np
+from stages.geometry.emd import emd, emd_exact, subsample
 from stages.geometry.rangemap import PRESETS as RANGE_MAPS
 from stages.geometry.rangemap import project, ring_indices, unproject
 from stages.ingest.kitti_raw import KittiRawReader, discover_kitti_raw
@@ -60,28 +67,42 @@ SPEED_BINS = (0.5, 2.0, 4.0, 6.0, 8.0, 10.0, 12.0, 14.0, 20.0)
 """Edges (m/s) of the moving-speed histogram."""
 
 
-def score_drive(reader: KittiRawReader, stride: int, spec_name: str) -> dict[str, np.ndarray]:
-    """CD (origins, N) m^2 of each method on one written drive; range map `spec_name` or `none`."""
+def coupled_emd(pred: np.ndarray, true: np.ndarray, n_points: int, seed: int) -> float:
+    """The EMD protocol before 22 Dec (the baseline of `--emd-points`): both clouds subsampled in stored order
+    with generators of one seed, so clouds of similar size and order get matching draws."""
+    n = min(n_points, len(pred), len(true))
+    return emd_exact(subsample(pred, n, np.random.default_rng(seed)), subsample(true, n, np.random.default_rng(seed)))
+
+
+def score_drive(reader: KittiRawReader, stride: int, spec_name: str, emd_points: int = 0) -> dict[str, dict]:
+    """{"cd": {method: (origins, N) m^2}} of each method on one written drive, and with ``emd_points`` > 0
+    "emd" and "emd_coupled" (m) alike; range map `spec_name` or `none`."""
     poses = reader.poses
     scans = [reader.read_points(i) for i in range(reader.num_frames)]
     spec = None if spec_name == "none" else RANGE_MAPS[spec_name]
     config = MethodConfig()
-    out: dict[str, list[list[float]]] = {m: [] for m in METHODS}
+    metrics = ("cd", "emd", "emd_coupled") if emd_points else ("cd",)
+    out: dict[str, dict[str, list[list[float]]]] = {k: {m: [] for m in METHODS} for k in metrics}
     for t0 in range(PAST - 1, len(scans) - FUTURE, stride):
         past = [s[:, :3].astype(np.float64) for s in scans[t0 - PAST + 1:t0 + 1]]
         rings = ring_indices(scans[t0]) if spec is not None and spec.mode == "ring" else None
         for method in METHODS:
             clouds = forecast_scans(method, past, poses[t0 - PAST + 1:t0 + 1], FUTURE, config,
                                     future_poses=poses[t0 + 1:t0 + FUTURE + 1])
-            row = []
+            rows: dict[str, list[float]] = {k: [] for k in metrics}
             for step, cloud in enumerate(clouds, start=1):
                 if spec is not None:
                     range_map, mask = project(np.asarray(cloud, np.float32), spec, rings)
                     cloud = unproject(range_map, mask, spec)
-                row.append(chamfer_np(np.asarray(cloud, np.float64), scans[t0 + step][:, :3].astype(np.float64),
-                                      "mean"))
-            out[method].append(row)
-    return {m: np.array(v) for m, v in out.items()}
+                pred, true = np.asarray(cloud, np.float64), scans[t0 + step][:, :3].astype(np.float64)
+                rows["cd"].append(chamfer_np(pred, true, "mean"))
+                if emd_points:
+                    seed = row_seed(0, reader.name, t0, step)
+                    rows["emd"].append(emd(pred, true, emd_points, seed))
+                    rows["emd_coupled"].append(coupled_emd(pred, true, emd_points, seed))
+            for k in metrics:
+                out[k][method].append(rows[k])
+    return {k: {m: np.array(v) for m, v in by_method.items()} for k, by_method in out.items()}
 
 
 def ego_speeds(poses: np.ndarray, period: float) -> np.ndarray:
@@ -113,7 +134,17 @@ def ratios(cd: dict[str, np.ndarray]) -> dict:
             "windows": len(cd["identity"])}
 
 
-def measure(preset: str, drives: int, frames: int | None, seed: int, stride: int, range_map: str) -> dict:
+def emd_summary(emds: dict[str, dict[str, np.ndarray]]) -> dict:
+    """Mean EMD (m) per method over steps 1..N under both protocols, and Identity / True-Ego under each."""
+    out: dict = {}
+    for key, by_method in emds.items():
+        means = {m: float(v.mean()) for m, v in by_method.items()}
+        out[key] = means | {"identity_over_true_ego": means["identity"] / means["true-ego"]}
+    return out
+
+
+def measure(preset: str, drives: int, frames: int | None, seed: int, stride: int, range_map: str,
+            emd_points: int = 0) -> dict:
     """Write the drives to a temporary folder, score them and measure their motion and realism."""
     params = preset_params(preset, seed).model_copy(update={"drives": drives})
     if frames:
@@ -124,8 +155,13 @@ def measure(preset: str, drives: int, frames: int | None, seed: int, stride: int
         for number in range(1, drives + 1):
             simulate_and_write_drive(params, number, work)
         per_drive, all_cd, all_speed, tracks = {}, {m: [] for m in METHODS}, [], []
+        all_emd: dict[str, dict[str, list[np.ndarray]]] = {}
         for reader in discover_kitti_raw(work):
-            cd = score_drive(reader, stride, range_map)
+            scores = score_drive(reader, stride, range_map, emd_points)
+            cd = scores["cd"]
+            for key in ("emd", "emd_coupled"):
+                for m, v in scores.get(key, {}).items():
+                    all_emd.setdefault(key, {}).setdefault(m, []).append(v)
             drive_tracks, poses, period = read_tracks(reader)
             tracks += drive_tracks
             speed = ego_speeds(poses, period)
@@ -134,6 +170,8 @@ def measure(preset: str, drives: int, frames: int | None, seed: int, stride: int
             for m in METHODS:
                 all_cd[m].append(cd[m])
         overall = ratios({m: np.concatenate(v) for m, v in all_cd.items()})
+        if all_emd:
+            overall["emd_1s"] = emd_summary({k: {m: np.concatenate(v) for m, v in d.items()} for k, d in all_emd.items()})
         cv_car = cv_predictability(tracks, ("Car",))
     finally:
         shutil.rmtree(work, ignore_errors=True)
@@ -150,7 +188,7 @@ def measure(preset: str, drives: int, frames: int | None, seed: int, stride: int
         "Car CV AADE ego-relative 0.037-0.15 m": relative_aade is not None and 0.037 <= relative_aade <= 0.15,
     }
     return {"preset": preset, "seed": seed, "drives": drives, "frames_per_drive": params.frames_per_drive,
-            "sensor": params.sensor.name, "range_map": range_map, "origin_stride": stride,
+            "sensor": params.sensor.name, "range_map": range_map, "origin_stride": stride, "emd_points": emd_points,
             "overall": overall | {"ego": ego, "cv_car": cv_car}, "per_drive": per_drive,
             "paper_kitti_1s": PAPER_KITTI_1S | {"identity_over_gt_ego": PAPER_KITTI_1S["identity"]
                                                 / PAPER_KITTI_1S["gt-ego"]},
@@ -165,8 +203,11 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--stride", type=int, default=5, help="frames between scored origins")
     parser.add_argument("--range-map", default="tiny-32x512", help="range map of the forecasts, or none")
+    parser.add_argument("--emd-points", type=int, default=0,
+                        help="also the EMD on subsamples of this many points, both protocols (0: none)")
     args = parser.parse_args()
-    result = measure(args.preset, args.drives, args.frames, args.seed, args.stride, args.range_map)
+    result = measure(args.preset, args.drives, args.frames, args.seed, args.stride, args.range_map,
+                     args.emd_points)
     out = Path(__file__).parent / "results"
     out.mkdir(exist_ok=True)
     (out / f"motion_world_{args.preset}.json").write_text(json.dumps(result, indent=2) + "\n")
