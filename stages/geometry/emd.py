@@ -12,7 +12,7 @@ with the same stream in stored order, which couples the draws of two clouds of s
 on consecutive real HDL-64 scans, both in the sensor's order, it gave 1.05 m, and 1.34 m with one scan's
 points shuffled. The pipeline scores range-map forecasts, unprojected in pixel order, against raw scans in
 the sensor's order, where the coupling is weak: on `tiny`'s test drive at 0.5 s the new protocol moves
-baseline by 0.5-3.2%, Identity 1.675 -> 1.684 m.)
+each baseline by 0.5-3.2%, Identity 1.675 -> 1.684 m.)
 Clouds of at most ``n_points`` are not subsampled: there a cloud moved rigidly by ``d`` has an EMD of
 ``|d|``. Larger clouds are compared through independent samples, so even two identical clouds score above
 zero (the estimator's floor at that sample size: 1.13 m at 2,048 points on a real HDL-64 scan).
