@@ -27,7 +27,8 @@ Reported per drive and overall (overall = mean over every scored (origin, step))
     python benchmarks/motion_world.py --preset bench-world [--drives 4] [--stride 5] [--range-map tiny-32x512]
                                       [--emd-points 2048]
 
-Writes JSON to stdout and benchmarks/results/motion_world_<preset>.json.
+Writes JSON to stdout and benchmarks/results/motion_world_<preset>.json, and each drive's results to stderr as
+soon as it is scored (a long run can be read as it goes).
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 import argparse
 import json
 import shutil
+import sys
 import tempfile
 from pathlib import Path
 
@@ -167,6 +169,9 @@ def measure(preset: str, drives: int, frames: int | None, seed: int, stride: int
             speed = ego_speeds(poses, period)
             all_speed.append(speed)
             per_drive[reader.name] = ratios(cd) | {"ego": speed_summary(speed)}
+            if emd_points:
+                per_drive[reader.name]["emd_1s"] = emd_summary({k: scores[k] for k in ("emd", "emd_coupled")})
+            print(json.dumps({reader.name: per_drive[reader.name]}), file=sys.stderr, flush=True)
             for m in METHODS:
                 all_cd[m].append(cd[m])
         overall = ratios({m: np.concatenate(v) for m, v in all_cd.items()})
