@@ -60,9 +60,9 @@ def as_it_is(run: RunSetting, result: dict[str, object]) -> dict[str, object]:
 
 @dataclass(frozen=True)
 class FlowDefinition:
-    """One flow: its name, its report folder ``<out_dir>/<preset><suffix>``, its pipeline and its publishing."""
+    """One flow (``FLOWS[name]``): its report folder ``<out_dir>/<preset><suffix>``, its pipeline and its
+    publishing; its Prefect flow is ``flows.prefect_flows.<name>``."""
 
-    name: str
     suffix: str
     pipeline: Callable[..., dict[str, object]]
     """``pipeline(run, nproc, address, call, **options)`` -> the flow's result."""
@@ -73,10 +73,9 @@ class FlowDefinition:
 
 
 FLOWS: dict[str, FlowDefinition] = {
-    "reproduce": FlowDefinition("reproduce", "", reproduce_pipeline, publish_summary, ()),
-    "scaling": FlowDefinition("scaling", SCALING_SUFFIX, scaling_study, as_it_is, ("drives", "seeds", "labelled_drives")),
-    "retrain": FlowDefinition("retrain", RETRAIN_SUFFIX, retraining, publish_decision,
-                              ("add_drives", "alias", "labelled_drives")),
+    "reproduce": FlowDefinition("", reproduce_pipeline, publish_summary, ()),
+    "scaling": FlowDefinition(SCALING_SUFFIX, scaling_study, as_it_is, ("drives", "seeds", "labelled_drives")),
+    "retrain": FlowDefinition(RETRAIN_SUFFIX, retraining, publish_decision, ("add_drives", "alias", "labelled_drives")),
 }
 
 
@@ -110,8 +109,7 @@ def run_or_reuse(flow: str, nproc: int = 1, dask_address: str | None = None, **p
         return found
     from flows import prefect_flows
 
-    prefect_flow = getattr(prefect_flows, definition_of(flow).name)
-    return prefect_flow(**parameters, nproc=nproc, dask_address=dask_address)
+    return getattr(prefect_flows, flow)(**parameters, nproc=nproc, dask_address=dask_address)
 
 
 def run_on_dask(
