@@ -267,10 +267,11 @@ PRESETS: dict[str, ReproduceConfig] = {
     # drives); three decoder candidates at the same budget (stages.spfnet.presets.BENCH_OPTIM): ego-compensated
     # residual, Identity-residual and the paper's absolute decoder. The lowest validation CD leads (it feeds
     # SPF2's trajectory rows, 3 seeds), the others are reference rows (first seed); Table 1 against the five
-    # baselines and True-Ego (oracle).
+    # baselines, Align-ICP+fill (the ego-residual model's untrained start) and True-Ego (oracle).
     "bench": variant(
         TINY_CLUSTERING, simulate="bench-world", range_map="tiny-32x512", drives=24, train="bench-ego-residual",
         extra_train=("bench-residual", "bench-absolute"), test_sequences=4, horizons=(1.0,),
+        baselines=(*TINY_CLUSTERING.baselines[:-1], "align-icp-fill", "true-ego"),
     ),
     "kitti-1s": KITTI_1S,
     "kitti-3s": variant(KITTI_1S, train="kitti-3s", horizons=(1.0, 3.0)),

@@ -82,3 +82,22 @@ def test_baseline_on_a_non_dataset_artifact_raises(toy) -> None:
     with pytest.raises(InputError, match="no window"):
         run_baseline(store, BaselineParams(method="identity", past=10, future=10, processes=False),
                      toy[1].version)
+
+
+def test_align_icp_fill_keeps_every_align_icp_pixel_and_fills_from_the_last_scan(toy) -> None:
+    store, dataset, sequences = toy
+    maps = {}
+    for method in ("identity", "align-icp", "align-icp-fill"):
+        artifact = run_baseline(store, params(method), dataset.version)
+        assert artifact.read_meta(ForecastsMeta).method == {"identity": "Identity", "align-icp": "Align-ICP",
+                                                            "align-icp-fill": "Align-ICP+fill"}[method]
+        maps[method] = forecasts_arrays(artifact.read_table(shard_names(artifact.files)[0]))
+    plain, filled, last = maps["align-icp"], maps["align-icp-fill"], maps["identity"]
+    assert np.array_equal(plain["frame"], filled["frame"]) and np.array_equal(plain["step"], filled["step"])
+    kept = plain["mask"]
+    assert np.array_equal(filled["range"][kept], plain["range"][kept])
+    added = filled["mask"] & ~kept
+    # the warp of a drive at 10 m/s leaves pixels empty; each filled one holds the last scan's (Identity's) range
+    assert added.sum() > 0.02 * kept.sum()
+    assert last["mask"][added].all() and np.array_equal(filled["range"][added], last["range"][added])
+    assert np.array_equal(filled["mask"], kept | last["mask"])

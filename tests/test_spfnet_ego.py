@@ -8,8 +8,9 @@ from scipy.spatial.transform import Rotation
 from schemas.tables import frames_table, points_table
 from stages.baselines.icp import pairwise_motions
 from stages.baselines.methods import MethodConfig, align_icp
+from stages.baselines.stage import window_maps
 from stages.geometry.distances import chamfer_masked, pad_clouds
-from stages.geometry.ego_warp import adjacent_motions, warped_range_maps
+from stages.geometry.ego_warp import adjacent_motions, filled_from_last, warped_range_maps
 from stages.geometry.rangemap import get_preset, project
 from stages.spfnet.checkpoint import TrainedModel
 from stages.spfnet.config import WindowConfig
@@ -55,6 +56,33 @@ def test_warp_by_a_known_constant_motion_is_the_hand_computed_projection() -> No
         assert np.argwhere(valid[k]).tolist() == [[5, 99 - k], [20, 299 - k]]
         assert ranges[k, 5, 99 - k] == pytest.approx(20.0, rel=1e-6)
         assert ranges[k, 20, 299 - k] == pytest.approx(12.0, rel=1e-6)
+
+
+def test_fill_takes_the_last_scans_pixel_where_the_warp_left_one_empty() -> None:
+    # by hand on a 1 x 4 map: warp valid at 0 and 1, the last scan at 1, 2 (pixel 3 empty in both)
+    warped = np.array([[[5.0, 6.0, 0.0, 0.0]]], np.float32)
+    valid = np.array([[[True, True, False, False]]])
+    last, last_valid = np.array([[0.0, 9.0, 7.0, 0.0]], np.float32), np.array([[False, True, True, False]])
+    filled, filled_valid = filled_from_last(warped, valid, last, last_valid)
+    assert filled.dtype == np.float32 and filled.tolist() == [[[5.0, 6.0, 7.0, 0.0]]]
+    assert filled_valid.tolist() == [[[True, True, True, False]]]
+    # a known motion: the sensor moves 1 m towards the first point, the second leaves the map's field of view
+    a, b = _pixel_direction(5, 100), _pixel_direction(20, 300)
+    scan = np.stack([20.0 * a, 12.0 * b])
+    toward = np.eye(4)
+    toward[:3, 3] = -1.0 * a
+    up = np.eye(4)
+    up[:3, 3] = (0.0, 0.0, -40.0)  # 40 m up per frame: every point falls below the lowest ring
+    ranges, valid = warped_range_maps(scan, np.stack([up] * 2), 2, SPEC, fill=True)
+    plain, plain_valid = warped_range_maps(scan, np.stack([up] * 2), 2, SPEC)
+    assert not plain_valid.any()
+    last_range, last_mask = project(scan.astype(np.float32), SPEC)
+    assert all(np.array_equal(ranges[k], last_range) and np.array_equal(valid[k], last_mask) for k in range(2))
+    ranges, valid = warped_range_maps(scan, np.stack([toward] * 2), 1, SPEC, fill=True)
+    assert valid[0, 5, 100] and ranges[0, 5, 100] == pytest.approx(19.0, rel=1e-6)  # the warp's pixel is kept
+    # the second point's new pixel is the warp's; its old pixel, empty after the warp, is the last scan's
+    assert (valid[0] & ~last_mask).sum() == 1 and valid[0].sum() == 3
+    assert valid[0, 20, 300] and ranges[0, 20, 300] == pytest.approx(12.0, rel=1e-6)
 
 
 def _world() -> np.ndarray:
@@ -115,22 +143,31 @@ def test_adjacent_motions_are_align_icps_and_recover_the_motion(drive) -> None:
     assert np.isnan(gap[1]).all() and np.isfinite(gap[[0, 2]]).all()
 
 
-def test_zero_corrections_give_exactly_the_align_icp_forecast(drive) -> None:
+@pytest.mark.parametrize(("base", "baseline"), [("warp", "align-icp"), ("warp-fill", "align-icp-fill")])
+def test_zero_corrections_give_exactly_the_align_icp_forecast(drive, base: str, baseline: str) -> None:
     scans, poses = drive
     scans, poses = scans[: PAST + FUTURE], poses[: PAST + FUTURE]
     params = train_preset("tiny-ego").model_copy(update={"window": WindowConfig(past=PAST, future=FUTURE)})
+    params = params.model_copy(update={"model": params.model.model_copy(update={"ego_base": base})})
     sequence = _sequence(scans, poses)
-    ego = EgoBases.estimate([sequence], SPEC, params.window, params.model.ego_icp)
+    ego = EgoBases.estimate([sequence], SPEC, params.window, params.model)
     batch = WindowSet([sequence], params.window, 1, ego).batch([0], params.model)
     torch.manual_seed(0)
     model = build_model(params.model, (SPEC.height, SPEC.width)).eval()  # untrained: zero corrections
     ranges, masks = predict(TrainedModel(model, params, SPEC), batch, FUTURE, "cpu")
-    clouds = align_icp(scans[:PAST], poses[:PAST], FUTURE, MethodConfig())
-    for k, cloud in enumerate(clouds):
-        expected_range, expected_mask = project(np.asarray(cloud, dtype=np.float32), SPEC)
-        assert np.array_equal(masks[0, k], expected_mask)
-        assert np.array_equal(ranges[0, k], expected_range)
+    expected_range, expected_mask = window_maps(baseline, scans[:PAST], poses[:PAST], poses[PAST:], SPEC, MethodConfig())
+    assert np.array_equal(masks[0], expected_mask) and np.array_equal(ranges[0], expected_range)
     assert np.array_equal(batch.base_range[0], ranges[0]) and np.array_equal(batch.base_mask[0], masks[0])
+    if base == "warp":  # the baseline stage's maps are Align-ICP's clouds projected
+        for k, cloud in enumerate(align_icp(scans[:PAST], poses[:PAST], FUTURE, MethodConfig())):
+            assert np.array_equal(ranges[0, k], project(np.asarray(cloud, dtype=np.float32), SPEC)[0])
+    else:  # the fill adds pixels of the last scan and changes none of the warp's
+        plain = window_maps("align-icp", scans[:PAST], poses[:PAST], poses[PAST:], SPEC, MethodConfig())
+        last_range, last_mask = project(scans[PAST - 1], SPEC)
+        assert np.array_equal(ranges[0][plain[1]], plain[0][plain[1]])
+        added = masks[0] & ~plain[1]
+        assert added.any() and np.array_equal(ranges[0][added], np.broadcast_to(last_range, added.shape)[added])
+        assert not (added & ~last_mask[None]).any()
 
 
 class _Recording:
@@ -181,7 +218,7 @@ def test_ego_model_trains_its_refiners_and_needs_its_bases(drive) -> None:
     scans, poses = drive
     params = train_preset("tiny-ego").model_copy(update={"window": WindowConfig(past=PAST, future=FUTURE)})
     sequence = _sequence(scans, poses)
-    ego = EgoBases.estimate([sequence], SPEC, params.window, params.model.ego_icp)
+    ego = EgoBases.estimate([sequence], SPEC, params.window, params.model)
     batch = WindowSet([sequence], params.window, 1, ego).batch([0, 1], params.model)
     model = build_model(params.model, (SPEC.height, SPEC.width))
     past = torch.from_numpy(batch.past_range)

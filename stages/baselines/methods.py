@@ -13,6 +13,11 @@ the sensor frame of its future frame (predicted where the method estimates the e
 - SceneFlow: per-cluster (or per-point) flow between the last two scans after ICP (or ground-truth)
   ego compensation, extrapolated point by point (:mod:`stages.baselines.scene_flow`).
 
+Align-ICP+fill (not in the paper) is a range-map method: the Align-ICP forecast whose empty pixels take the
+last scan's (`stages.geometry.ego_warp.filled_from_last`), the untrained start of the `ego-residual` SPFNet
+with ``ego_base = "warp-fill"``; the forecast stage builds it (`RANGE_MAP_METHODS`), so a learned model's
+gain over its own start is a row of Table 1.
+
 One oracle is not in the paper and is never a headline: True-Ego warps the last scan by the TRUE future
 ego motion of the future poses (perfect ego compensation of a world frozen at t0). It bounds what ego
 motion alone can explain: a scene where it does not beat Identity does not reward motion. Oracles read
@@ -33,7 +38,7 @@ from stages.baselines.scene_flow import SceneFlowConfig, extrapolate_flow
 from stages.core.errors import InputError
 from stages.geometry.ego_warp import average_motion, motion_powers, transform_points
 
-Method = Literal["identity", "gt-ego", "align-icp", "est-ego", "sceneflow", "true-ego"]
+Method = Literal["identity", "gt-ego", "align-icp", "est-ego", "sceneflow", "align-icp-fill", "true-ego"]
 
 LABELS: dict[str, str] = {
     "identity": "Identity",
@@ -41,6 +46,7 @@ LABELS: dict[str, str] = {
     "align-icp": "Align-ICP",
     "est-ego": "Est-Ego",
     "sceneflow": "SceneFlow",
+    "align-icp-fill": "Align-ICP+fill",
     "true-ego": "True-Ego (oracle)",
 }
 ORACLE_LABELS: tuple[str, ...] = ("True-Ego (oracle)",)
@@ -118,8 +124,11 @@ def true_ego(scans: list[np.ndarray], poses: np.ndarray, future_poses: np.ndarra
 
 
 ORACLES: dict[str, Oracle] = {"true-ego": true_ego}
-METHODS: tuple[str, ...] = (*FORECASTERS, *ORACLES)
-"""Every baseline name: the paper's five forecasters, then the oracles."""
+RANGE_MAP_METHODS: dict[str, str] = {"align-icp-fill": "align-icp"}
+"""Baselines made on the range map (by the forecast stage): the forecaster whose clouds they project, each
+step's empty pixels then filled from the last scan's own range map."""
+METHODS: tuple[str, ...] = (*FORECASTERS, *RANGE_MAP_METHODS, *ORACLES)
+"""Every baseline name: the paper's five forecasters, the range-map ones, then the oracles."""
 
 
 def forecast_scans(
@@ -130,8 +139,8 @@ def forecast_scans(
 
     ``future_poses`` (steps,4,4), the sensor->world poses of the future frames, are read by the oracles
     only (required for them)."""
-    if method not in METHODS:
-        raise InputError(f"unknown baseline {method!r}; known: {', '.join(METHODS)}")
+    if method not in FORECASTERS and method not in ORACLES:
+        raise InputError(f"unknown baseline {method!r} for clouds; known: {', '.join((*FORECASTERS, *ORACLES))}")
     if method in ORACLES:
         if future_poses is None or len(future_poses) != steps:
             raise InputError(f"oracle {method!r} needs the {steps} future poses")

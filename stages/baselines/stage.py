@@ -2,8 +2,8 @@
 
 Each Dask task takes a shard of windows of one sequence, reads the raw past scans (``points``
 table) and poses (``frames`` table), forecasts N future clouds with the baseline and re-projects
-them to range maps with the dataset's range-map spec, so that the output is the same ``forecasts``
-table that SPFNet writes and one evaluator scores every method.
+them to range maps with the dataset's range-map spec (Align-ICP+fill then fills the empty pixels), so that
+the output is the same ``forecasts`` table that SPFNet writes and one evaluator scores every method.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from schemas.forecasts import forecasts_table, shard_name
 from schemas.meta import ForecastsMeta
 from schemas.rangemap_spec import RangeMapSpec
 from schemas.tables import frames_arrays
-from stages.baselines.methods import LABELS, Method, MethodConfig, forecast_scans
+from stages.baselines.methods import LABELS, RANGE_MAP_METHODS, Method, MethodConfig, forecast_scans
 from stages.core.code_identity import code_identity
 from stages.core.compute import DaskParams
 from stages.core.datasets import load_dataset
@@ -28,6 +28,7 @@ from stages.core.shards import (
     write_shard_tables,
 )
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
+from stages.geometry.ego_warp import filled_from_last
 from stages.geometry.rangemap import project, ring_indices
 
 
@@ -35,7 +36,8 @@ class BaselineParams(DaskParams):
     """Parameters of one baseline run."""
 
     method: Method
-    """identity, gt-ego, align-icp, est-ego, sceneflow or the oracle true-ego (it reads the future poses)."""
+    """identity, gt-ego, align-icp, est-ego, sceneflow, align-icp-fill (on the range map) or the oracle true-ego
+    (it reads the future poses)."""
     past: int = Field(10, ge=1)
     """M, past frames observed."""
     future: int = Field(10, ge=1)
@@ -59,6 +61,26 @@ def _rings(last_scan: np.ndarray, spec: RangeMapSpec) -> np.ndarray | None:
     return ring_indices(last_scan) if spec.mode == "ring" else None
 
 
+def window_maps(
+    method: str, past_scans: list[np.ndarray], past_poses: np.ndarray, future_poses: np.ndarray, spec: RangeMapSpec,
+    config: MethodConfig,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Range (N, H, W) float32 metres and validity (N, H, W) of baseline ``method`` for one window.
+
+    past_scans: M clouds (K_i, 3) metres; past_poses (M, 4, 4) and future_poses (N, 4, 4) sensor->world (the
+    oracles read the future ones). A range-map method (`RANGE_MAP_METHODS`) projects its forecaster's clouds
+    and fills each step's empty pixels from the last scan's own range map.
+    """
+    forecaster = RANGE_MAP_METHODS.get(method, method)
+    clouds = forecast_scans(forecaster, past_scans, past_poses, len(future_poses), config, future_poses=future_poses)
+    rings = _rings(past_scans[-1], spec)
+    maps = [project(np.asarray(cloud, dtype=np.float32), spec, rings) for cloud in clouds]
+    range_maps, valid = np.stack([m[0] for m in maps]), np.stack([m[1] for m in maps])
+    if method in RANGE_MAP_METHODS:
+        return filled_from_last(range_maps, valid, *project(np.asarray(past_scans[-1], np.float32), spec, rings))
+    return range_maps, valid
+
+
 def forecast_shard(store: ArtifactStore, params: BaselineParams, spec: RangeMapSpec, shard: Shard) -> pa.Table:
     """Forecast every window of ``shard``: (windows x N) rows of the forecasts table."""
     sequence = store.get(shard.sequence_version)
@@ -70,24 +92,22 @@ def forecast_shard(store: ArtifactStore, params: BaselineParams, spec: RangeMapS
     for window in shard.windows:
         past = [r - first for r in window.past_rows]
         future = [r - first for r in window.future_rows]
-        clouds = forecast_scans(
+        range_maps, valid = window_maps(
             params.method,
             [scans[int(frames["frame"][r])] for r in past],
             frames["pose"][past],
-            len(future),
+            frames["pose"][future],
+            spec,
             params.config,
-            future_poses=frames["pose"][future],
         )
         origin = past[-1]
-        rings = _rings(scans[int(frames["frame"][origin])], spec)
-        for step, (row, cloud) in enumerate(zip(future, clouds, strict=True), start=1):
-            range_map, mask = project(np.asarray(cloud, dtype=np.float32), spec, rings)
+        for step, row in enumerate(future, start=1):
             columns["origin"].append(int(frames["frame"][origin]))
             columns["step"].append(step)
             columns["frame"].append(int(frames["frame"][row]))
             columns["seconds"].append(float(frames["timestamp"][row] - frames["timestamp"][origin]))
-            columns["range"].append(range_map)
-            columns["mask"].append(mask)
+        columns["range"].append(range_maps)
+        columns["mask"].append(valid)
     return forecasts_table(
         spec,
         shard.windows[0].sequence,
@@ -96,8 +116,8 @@ def forecast_shard(store: ArtifactStore, params: BaselineParams, spec: RangeMapS
         np.array(columns["frame"]),
         np.array(columns["seconds"]),
         LABELS[params.method],
-        np.stack(columns["range"]),
-        np.stack(columns["mask"]),
+        np.concatenate(columns["range"]),
+        np.concatenate(columns["mask"]),
     )
 
 

@@ -19,7 +19,8 @@ import numpy as np
 if TYPE_CHECKING:
     import pandas as pd
 
-BASELINE_ORDER = ("Identity", "GT-Ego", "Est-Ego", "Align-ICP", "SceneFlow")
+BASELINE_ORDER = ("Identity", "GT-Ego", "Est-Ego", "Align-ICP", "SceneFlow", "Align-ICP+fill")
+"""The paper's five baselines in its column order, then ours (Align-ICP+fill: stages.baselines.methods)."""
 ORACLE_ORDER = ("True-Ego (oracle)",)
 """Methods that see the future (stages.baselines.methods.ORACLE_LABELS): listed after the baselines,
 never bold, never a rival or a finding."""

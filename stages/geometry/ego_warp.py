@@ -11,7 +11,8 @@ started from the previous pair's estimate), so a consumer caches one (F-1, 4, 4)
 and never runs ICP per window. Motion i is a function of scans 0..i+1 only (its initial guess comes
 from the pairs before it), so a window's warp reads no frame after its origin. Run on exactly a
 window's past scans, it gives the motions of ``stages.baselines.icp.pairwise_motions``, and
-`warped_range_maps` the range maps of the Align-ICP forecast (the same operations in the same order).
+`warped_range_maps` the range maps of the Align-ICP forecast (the same operations in the same order); with
+``fill`` their empty pixels hold the last scan's (`filled_from_last`), the Align-ICP+fill forecast.
 """
 
 from __future__ import annotations
@@ -76,15 +77,30 @@ def transform_points(points: np.ndarray, transform: np.ndarray) -> np.ndarray:
     return points @ transform[:3, :3].T + transform[:3, 3]
 
 
+def filled_from_last(
+    range_maps: np.ndarray, valid: np.ndarray, last_range: np.ndarray, last_valid: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Range maps (N, H, W) metres and validity (N, H, W) with every empty pixel that the last scan's own
+    range map (H, W) holds taken from it: ``range`` where valid, else ``last_range`` where ``last_valid``.
+
+    A scan moved by the ego motion leaves pixels empty that the next scan fills: its near ground rings move
+    off the radii the lasers hit again (a sensor translating over a road sees its rings at the same radii
+    every scan), and points leave the field of view. The last scan's pixel there is the Identity forecast's.
+    """
+    filled = np.where(valid, range_maps, last_range[None]).astype(range_maps.dtype)
+    return filled, valid | last_valid[None]
+
+
 def warped_range_maps(
-    last_scan: np.ndarray, past_motions: np.ndarray, steps: int, spec: RangeMapSpec
+    last_scan: np.ndarray, past_motions: np.ndarray, steps: int, spec: RangeMapSpec, fill: bool = False
 ) -> tuple[np.ndarray, np.ndarray]:
     """The last past scan warped by the constant-velocity estimate of `past_motions`, as range maps.
 
     last_scan (K, 3) metres in the origin's sensor frame (K >= 1); past_motions (M-1, 4, 4) between
     adjacent past scans (M >= 2). Step k's cloud is ``average_motion(past_motions)^k`` applied to the
     scan, in float32, projected with `spec` (ring mode: each point keeps the ring of its source point,
-    recovered from the last scan's order). Returns range (steps, H, W) float32 metres (0 = empty) and
+    recovered from the last scan's order). With ``fill``, each step's empty pixels take the last scan's
+    own range map (`filled_from_last`). Returns range (steps, H, W) float32 metres (0 = empty) and
     validity (steps, H, W) bool.
     """
     if len(past_motions) == 0 or not np.isfinite(past_motions).all():
@@ -94,4 +110,7 @@ def warped_range_maps(
         project(np.asarray(transform_points(last_scan, power), dtype=np.float32), spec, rings)
         for power in motion_powers(average_motion(past_motions), steps)
     ]
-    return np.stack([m[0] for m in maps]), np.stack([m[1] for m in maps])
+    range_maps, valid = np.stack([m[0] for m in maps]), np.stack([m[1] for m in maps])
+    if not fill:
+        return range_maps, valid
+    return filled_from_last(range_maps, valid, *project(np.asarray(last_scan, dtype=np.float32), spec, rings))

@@ -41,6 +41,10 @@ class ModelConfig(StageParams):
     constant-velocity ICP ego motion of the past scans (the Align-ICP forecast, `stages.spfnet.ego`),
     with that base range map and validity also fed to a full-resolution refining head; it starts from
     the Align-ICP forecast (our addition)."""
+    ego_base: Literal["warp", "warp-fill"] = "warp"
+    """ego-residual: the base maps. `warp`: the last past scan warped by the past ICP ego motion (the
+    Align-ICP forecast); `warp-fill`: the same with every pixel the warp leaves empty taken from the last
+    scan's own range map where it has one (the Align-ICP+fill forecast, `stages.geometry.ego_warp`)."""
     refine_channels: int = Field(8, ge=1)
     """ego-residual: channels of the decoders' last deconv and of the refining head that sees the base maps."""
     ego_icp: RegistrationConfig = RegistrationConfig()

@@ -19,7 +19,7 @@ from schemas.rangemap_spec import RangeMapSpec
 from stages.core.windows import Window, contiguous_steps
 from stages.geometry.ego_warp import adjacent_motions, warped_range_maps
 from stages.geometry.registration import RegistrationConfig
-from stages.spfnet.config import WindowConfig
+from stages.spfnet.config import ModelConfig, WindowConfig
 from stages.spfnet.data import FrameSource
 
 
@@ -42,14 +42,16 @@ class EgoBases:
     spec: RangeMapSpec
     future: int
     motions: dict[str, np.ndarray]
+    fill: bool = False
+    """Fill the warp's empty pixels from the last scan's range map (ModelConfig.ego_base `warp-fill`)."""
 
     @classmethod
     def estimate(
-        cls, sequences: Iterable[FrameSource], spec: RangeMapSpec, window: WindowConfig, config: RegistrationConfig
+        cls, sequences: Iterable[FrameSource], spec: RangeMapSpec, window: WindowConfig, model: ModelConfig
     ) -> EgoBases:
         """Register every adjacent pair of every sequence once (the only ICP the model ever runs)."""
-        motions = {s.name: estimate_motions(s, config, window.max_gap_factor) for s in sequences}
-        return cls(spec, window.future, motions)
+        motions = {s.name: estimate_motions(s, model.ego_icp, window.max_gap_factor) for s in sequences}
+        return cls(spec, window.future, motions, model.ego_base == "warp-fill")
 
     def window_base(self, source: FrameSource, window: Window) -> tuple[np.ndarray, np.ndarray]:
         """Base range (N, H, W) float32 metres and validity (N, H, W) bool of one window.
@@ -58,4 +60,4 @@ class EgoBases:
         """
         past = window.past_rows
         motions = self.motions[source.name][past[0] : past[-1]]
-        return warped_range_maps(source.points(window.origin_row), motions, self.future, self.spec)
+        return warped_range_maps(source.points(window.origin_row), motions, self.future, self.spec, self.fill)

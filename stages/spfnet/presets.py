@@ -38,6 +38,13 @@ On 16 training drives of 60 frames with M = N = 10 that is 4 x 82 = 328 steps pe
 that both decoders train in about 60 minutes on 2 cores (estimated from benchmarks/train.py step times,
 not timed end to end)."""
 
+BENCH_EGO_BASE = {"absolute": "warp", "residual": "warp", "ego-residual": "warp-fill"}
+"""ModelConfig.ego_base of the `bench` decoders (only the ego-residual one reads it). The ego-residual model starts from the Align-ICP forecast with its empty pixels filled from the last
+scan. Chosen on four `bench-world` drives outside the test set (21-24, every 10th origin, untrained: the base
+itself), where the filled base scored CD 0.965 m^2 and EMD 1.594 m (1,024 points) against 1.140 and 2.805 for
+the plain warp and 1.449 and 1.686 for Identity: the warp leaves 30% of the pixels empty (11.2k of 16.1k points).
+On `tiny`'s flat world the plain warp stays (`tiny-ego`; stages/spfnet/README.md)."""
+
 TINY_POINT_MODEL = ModelConfig(
     kind="point",
     feature_dim=128,
@@ -79,7 +86,7 @@ PRESETS: dict[str, TrainParams] = {
     **{
         f"bench-{output}": TrainParams(
             preset=f"bench-{output}",
-            model=TINY_MODEL.model_copy(update={"output": output}),
+            model=TINY_MODEL.model_copy(update={"output": output, "ego_base": BENCH_EGO_BASE[output]}),
             window=WindowConfig(past=10, future=10, stride=1, val_stride=2),
             optim=BENCH_OPTIM,
         )

@@ -109,7 +109,7 @@ class TrainingRun(ResumableRun):
         train_names, val_names = split_by_sequence(
             [s.name for s in sequences], params.window.val_fraction, params.optim.seed
         )
-        ego = EgoBases.estimate(sequences, self.spec, params.window, params.model.ego_icp) \
+        ego = EgoBases.estimate(sequences, self.spec, params.window, params.model) \
             if params.model.output == "ego-residual" else None
         self.train_set = WindowSet([s for s in sequences if s.name in train_names], params.window,
                                    params.window.stride, ego)
