@@ -137,8 +137,8 @@ def time_evaluation(num_samples: int = 1000) -> dict:
         out[f"k{k}"] = {
             "samples": num_samples,
             "seconds": time.perf_counter() - start,
-            "aade": report["methods"]["m"]["aade"],
-            "max_recall": report["methods"]["m"]["max_recall"],
+            "aade": report.methods["m"].aade,
+            "max_recall": report.methods["m"].max_recall,
         }
     return out
 

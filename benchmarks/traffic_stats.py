@@ -156,8 +156,8 @@ def cv_predictability(tracks: list[Track], categories: tuple[str, ...]) -> dict:
         if gt.num_rows == 0:
             out[frame] = None
             continue
-        cv = evaluate_trajectories(gt, {"cv": pred})["methods"]["cv"]
-        out[frame] = {"aade": cv["aade"], "afde": cv["afde"], "trajectories": cv["num_gt"]}
+        cv = evaluate_trajectories(gt, {"cv": pred}).methods["cv"]
+        out[frame] = {"aade": cv.aade, "afde": cv.afde, "trajectories": cv.num_gt}
     return out
 
 

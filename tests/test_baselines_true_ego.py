@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from schemas.reports import SettingRecord
 from stages.baselines.methods import LABELS, METHODS, ORACLE_LABELS, MethodConfig, forecast_scans
 from stages.core.errors import InputError
 from stages.evaluate.table1 import findings, method_order, table1, table_markdown
@@ -69,7 +70,8 @@ def test_true_ego_is_a_named_oracle_after_the_paper_baselines() -> None:
 
 def test_reports_never_rank_the_oracle() -> None:
     oracle = LABELS["true-ego"]
-    settings = [{"setting": "toy-1s", "method": m, "cd": cd, "emd": emd}
+    settings = [SettingRecord(setting="toy-1s", horizon=1.0, method=m, forecast=f"{m} forecast", cd=cd, cd_sum=100 * cd,
+                              emd=emd, frames=10, empty=0)
                 for m, cd, emd in (("Identity", 2.0, 1.0), ("SPFNet", 1.5, 0.9), (oracle, 0.5, 0.2))]
     markdown = table_markdown(table1(settings))
     assert "**1.500**" in markdown and "**0.500**" not in markdown  # SPFNet is the best non-oracle

@@ -7,8 +7,10 @@ import uuid
 import pytest
 from scan_world import make_dataset, make_sequence
 
+from schemas.reports import MethodTrajectoryScores, SettingRecord, TrajectoryReport
 from stages.core.config import StageParams
 from stages.core.errors import InputError
+from stages.core.reports import SETTINGS_FILE, settings_json, write_trajectory_report
 from stages.core.store import ArtifactStore
 from stages.evaluate.promotion import PipelineScores, PromotionRule, single_method_cd, trajectory_scores
 from stages.evaluate.scaling_report import (
@@ -17,7 +19,6 @@ from stages.evaluate.scaling_report import (
     run_evaluate_scaling,
     spf2_method,
 )
-from stages.evaluate.trajectory_report import REPORT_FILE
 from stages.geometry.rangemap import get_preset
 
 
@@ -25,21 +26,26 @@ class _Eval(StageParams):
     name: str
 
 
-def fake_evaluation(store: ArtifactStore, name: str, records: list[dict]) -> str:
-    """A scan-evaluation-shaped artifact holding only settings.json."""
-    return store.run_stage("evaluate-scans", "1", _Eval(name=name), [], lambda w: w.write_json("settings.json", records)).version
+def fake_evaluation(store: ArtifactStore, name: str, records: list[SettingRecord]) -> str:
+    """A scan-evaluation-shaped artifact holding only its settings, as the scan evaluation writes them."""
+    return store.run_stage("evaluate-scans", "1", _Eval(name=name), [],
+                           lambda w: w.write_bytes(SETTINGS_FILE, settings_json(records))).version
 
 
 def fake_trajectories(store: ArtifactStore, name: str, methods: dict[str, tuple[float | None, float | None]],
                       recall: float = 0.5) -> str:
-    """A trajectory-evaluation-shaped artifact: {method: (AADE, AFDE)} at common recall ``recall``."""
-    report = {"common_recall": recall, "methods": {m: {"aade": a, "afde": f} for m, (a, f) in methods.items()}}
+    """A trajectory-evaluation-shaped artifact: {method: (AADE, AFDE)} at common recall ``recall`` (of 10
+    ground-truth trajectories)."""
+    report = TrajectoryReport(common_recall=recall, methods={
+        m: MethodTrajectoryScores(aade=a, afde=f, max_recall=recall, num_gt=10, num_true_positives=round(10 * recall),
+                                  curve=[]) for m, (a, f) in methods.items()})
     return store.run_stage("evaluate-trajectories", "1", _Eval(name=name), [],
-                           lambda w: w.write_json(REPORT_FILE, report)).version
+                           lambda w: write_trajectory_report(w, report)).version
 
 
-def record(setting: str, method: str, cd: float | None, emd: float | None, frames: int = 10) -> dict:
-    return {"setting": setting, "method": method, "cd": cd, "emd": emd, "frames": frames, "horizon": 0.5}
+def record(setting: str, method: str, cd: float | None, emd: float | None, frames: int = 10) -> SettingRecord:
+    return SettingRecord(setting=setting, horizon=0.5, method=method, forecast=f"{method}-forecast", cd=cd,
+                         cd_sum=None if cd is None else 2 * cd, emd=emd, frames=frames, empty=0)
 
 
 def scores(cd: float, aade: float | None) -> PipelineScores:
@@ -115,3 +121,16 @@ def test_promotion_readers_take_one_method_and_name_a_missing_one():
     assert trajectory_scores(joint, "candidate") == (1.0, 2.0)
     with pytest.raises(InputError, match="has no method 'current'"):
         trajectory_scores(joint, "current")
+
+
+def test_promotion_readers_name_an_evaluation_of_the_wrong_kind():
+    store = ArtifactStore(f"memory://scaling-{uuid.uuid4().hex}")
+    scans = store.get(fake_evaluation(store, "scans", [record("d-avg", "SPFNet-RM", 0.75, 1.4)]))
+    joint = store.get(fake_trajectories(store, "joint", {"candidate": (1.0, 2.0)}))
+    with pytest.raises(InputError) as wrong:
+        single_method_cd(joint)
+    assert str(wrong.value) == f"artifact evaluate-trajectories/{joint.version} is not a scan evaluation (no settings.json)"
+    with pytest.raises(InputError) as wrong:
+        trajectory_scores(scans, "candidate")
+    assert str(wrong.value) == (f"artifact evaluate-scans/{scans.version} is not a trajectory evaluation "
+                                "(no trajectory_metrics.json)")

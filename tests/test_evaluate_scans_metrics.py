@@ -70,10 +70,13 @@ def test_step_and_setting_aggregation_by_hand() -> None:
     assert steps[("Identity", 1)]["frames"] == 1 and steps[("Identity", 1)]["empty"] == 1
     assert steps[("SPFNet-RM", 2)]["cd"] == pytest.approx((1.0 + 2.0) / 2)
     assert set(steps[("SPFNet-RM", 2)]) >= {"method", "step", "seconds", "cd", "cd_sum", "emd", "frames"}
-    settings = {(r["setting"], r["method"]): r for r in setting_records(frames, (0.2,), "toy")}
+    settings = {(r.setting, r.method): r for r in setting_records(frames, (0.2,), "toy")}
     # 0.2 s = steps 1 and 2: SPFNet cds 0.5, 1.0, 1.5, 2.0
-    assert settings[("toy-0.2s", "SPFNet-RM")]["cd"] == pytest.approx(1.25)
-    assert settings[("toy-avg", "SPFNet-RM")]["cd"] == pytest.approx((0.5 + 1 + 1.5 + 1.5 + 2 + 2.5) / 6)
+    assert settings[("toy-0.2s", "SPFNet-RM")].cd == pytest.approx(1.25)
+    assert settings[("toy-avg", "SPFNet-RM")].cd == pytest.approx((0.5 + 1 + 1.5 + 1.5 + 2 + 2.5) / 6)
+    # Identity's step-1 frame of window 0 is empty: one frame fewer scored, counted as empty, at 0.3 s
+    identity = settings[("toy-avg", "Identity")]
+    assert (identity.horizon, identity.frames, identity.empty) == (pytest.approx(0.3), 5, 1)
     table = table1(list(settings.values()))
     assert list(table.columns) == ["setting", "metric", "Identity", "SPFNet-RM"]
     markdown = table_markdown(table)
@@ -84,4 +87,4 @@ def test_step_and_setting_aggregation_by_hand() -> None:
 
 def test_a_forecast_that_does_not_reach_a_horizon_is_left_out() -> None:
     settings = setting_records(frames_frame(), (1.0,), "toy")
-    assert {r["setting"] for r in settings} == {"toy-avg"}
+    assert {r.setting for r in settings} == {"toy-avg"}

@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import pytest
 
+from schemas.reports import MethodTrajectoryScores, SettingRecord, TrajectoryReport
 from stages.core.config import StageParams
-from stages.core.store import ArtifactStore
+from stages.core.reports import SETTINGS_FILE, settings_json, write_trajectory_report
+from stages.core.store import ArtifactStore, ArtifactWriter
 from stages.evaluate.seeds_report import SeedsReportParams, cell, comparison, mean_std, run_evaluate_seeds
 from stages.evaluate.table3 import TrajectoryMethod
 
@@ -24,18 +28,36 @@ class Seed(StageParams):
     kind: str
 
 
+def setting(method: str, cd: float, emd: float) -> SettingRecord:
+    """A tiny-0.5s cell of 10 scored frames."""
+    return SettingRecord(setting="tiny-0.5s", horizon=0.5, method=method, forecast=f"{method}-forecast", cd=cd,
+                         cd_sum=2 * cd, emd=emd, frames=10, empty=0)
+
+
+def scores(aade: float, afde: float, matched_share: list[float] | None) -> MethodTrajectoryScores:
+    """Scores of one method over 10 ground-truth trajectories, all matched."""
+    return MethodTrajectoryScores(aade=aade, afde=afde, max_recall=1.0, num_gt=10, num_true_positives=10,
+                                  curve=[(1.0, aade, afde)], matched_share=matched_share)
+
+
+def scans_report(seed: int) -> Callable[[ArtifactWriter], None]:
+    records = [setting("Identity", 0.631, 1.675), setting("SPFNet-RM", 0.60 + 0.01 * seed, 1.6)]
+    return lambda w: w.write_bytes(SETTINGS_FILE, settings_json(records))
+
+
+def trajectories_report(seed: int) -> Callable[[ArtifactWriter], None]:
+    report = TrajectoryReport(common_recall=0.3 + 0.01 * seed, methods={
+        "spf2": scores(SPF2[seed], 0.5, [1.0, 0.5 - 0.1 * seed]),
+        "cv": scores(CV[seed], 0.6, None),
+        "control": scores(CONTROL[seed], 0.55, [0.0, 0.0]),
+    })
+    return lambda w: write_trajectory_report(w, report)
+
+
 def evaluations(store: ArtifactStore, seed: int) -> dict[str, str]:
-    """The four evaluations of one seed, each an artifact holding only its JSON report."""
-    files = {
-        "scans": ("settings.json", [
-            {"setting": "tiny-0.5s", "method": "Identity", "cd": 0.631, "emd": 1.675},
-            {"setting": "tiny-0.5s", "method": "SPFNet-RM", "cd": 0.60 + 0.01 * seed, "emd": 1.6},
-        ]),
-        "trajectories": ("trajectory_metrics.json", {"common_recall": 0.3 + 0.01 * seed, "methods": {
-            "spf2": {"aade": SPF2[seed], "afde": 0.5, "matched_share": [1.0, 0.5 - 0.1 * seed]},
-            "cv": {"aade": CV[seed], "afde": 0.6, "matched_share": None},
-            "control": {"aade": CONTROL[seed], "afde": 0.55, "matched_share": [0.0, 0.0]},
-        }}),
+    """The four evaluations of one seed, each an artifact holding only its report, written by the stages'
+    writers (scans, trajectories) or as the stage writes its JSON (detection, tracking)."""
+    json_files = {
         "detection": ("detection_ap.json", [
             {"label": "clustering: real scans", "scans": "real scans", "step": "all", "category": "Car",
              "iou": 0.5, "ap_bev": 75.5, "ap_3d": 70.0},
@@ -43,11 +65,11 @@ def evaluations(store: ArtifactStore, seed: int) -> dict[str, str]:
         "tracking": ("tracking_metrics.json", {"methods": {"clustering": {"Car": {
             "samota": 0.5 + 0.01 * seed, "amota": 0.1, "clear_mot": {"mota": 0.4}}}}}),
     }
-    return {
-        kind: store.run_stage(f"evaluate-{kind}", "test", Seed(seed=seed, kind=kind), [],
-                              lambda w, name=name, data=data: w.write_json(name, data)).version
-        for kind, (name, data) in files.items()
-    }
+    builds = {"scans": scans_report(seed), "trajectories": trajectories_report(seed)}
+    builds.update({kind: lambda w, name=name, data=data: w.write_json(name, data)
+                   for kind, (name, data) in json_files.items()})
+    return {kind: store.run_stage(f"evaluate-{kind}", "test", Seed(seed=seed, kind=kind), [], build).version
+            for kind, build in builds.items()}
 
 
 def test_mean_std_and_the_two_standard_error_rule() -> None:

@@ -1,15 +1,18 @@
 """The Table 3 analogue and its verdict on a hand-made trajectory report."""
 
+from schemas.reports import MethodTrajectoryScores, TrajectoryReport
 from stages.evaluate.table3 import TrajectoryMethod, table3_markdown, verdict
 
 
-def _m(aade, afde, recall=0.9):
-    return {"aade": aade, "afde": afde, "max_recall": recall}
+def _m(aade, afde, recall=0.9, matched_share=None):
+    """Scores of one method over 100 ground-truth trajectories (its curve plays no part in the table)."""
+    return MethodTrajectoryScores(aade=aade, afde=afde, max_recall=recall, num_gt=100,
+                                  num_true_positives=round(100 * recall), curve=[], matched_share=matched_share)
 
 
-REPORT = {
-    "common_recall": 0.5,
-    "methods": {
+REPORT = TrajectoryReport(
+    common_recall=0.5,
+    methods={
         "spf2-est": _m(0.30, 0.50),
         "spf2-oracle": _m(0.25, 0.40),
         "cv": _m(0.40, 0.80),
@@ -17,7 +20,7 @@ REPORT = {
         "slstm20": _m(0.20, 0.30),
         "oracle-cv": _m(0.01, 0.02, 1.0),
     },
-}
+)
 METHODS = {
     "spf2-est": TrajectoryMethod(row="SPF2 (ego: estimated)", pipeline="forecast-then-detect", detector="d",
                                  headline=True),
@@ -49,7 +52,8 @@ def test_verdict_names_the_winner_and_the_margin():
 
 
 def test_two_detectors_under_one_forecaster_are_two_rows_with_their_own_numbers():
-    report = {"common_recall": 0.3, "methods": {"learned": _m(0.30, 0.34, 0.33), "clustering": _m(0.29, 0.39, 0.49)}}
+    report = TrajectoryReport(common_recall=0.3, methods={"learned": _m(0.30, 0.34, 0.33),
+                                                          "clustering": _m(0.29, 0.39, 0.49)})
     methods = {
         "learned": TrajectoryMethod(row="SPF2 (ego: estimated)", pipeline="forecast-then-detect", detector="learned",
                                     headline=True),
@@ -62,11 +66,11 @@ def test_two_detectors_under_one_forecaster_are_two_rows_with_their_own_numbers(
 
 
 def test_matched_shares_and_the_tracker_only_control():
-    report = {"common_recall": 0.5, "methods": {
-        "spf2": {**_m(0.30, 0.50), "matched_share": [0.9, 0.456, 0.0]},
-        "control": {**_m(0.40, 0.60), "matched_share": [0.0, 0.0, 0.0]},
-        "cv": {**_m(0.35, 0.55), "matched_share": None},
-    }}
+    report = TrajectoryReport(common_recall=0.5, methods={
+        "spf2": _m(0.30, 0.50, matched_share=[0.9, 0.456, 0.0]),
+        "control": _m(0.40, 0.60, matched_share=[0.0, 0.0, 0.0]),
+        "cv": _m(0.35, 0.55),
+    })
     methods = {
         "spf2": TrajectoryMethod(row="SPF2", pipeline="forecast-then-detect", detector="d", headline=True),
         "control": TrajectoryMethod(row="tracker only", pipeline="tracker only", detector="d"),

@@ -15,6 +15,7 @@ from typer.testing import CliRunner
 from flows.commands.evaluate_trajectories import register
 from schemas.trajectories import GROUND_TRUTH_FILE, PREDICTIONS_FILE, trajectories_table
 from stages.core.errors import InputError
+from stages.core.reports import TRAJECTORY_REPORT_FILE, trajectory_report
 from stages.core.store import ArtifactStore
 from stages.evaluate.trajectory_metrics import evaluate_trajectories, match_sample
 from stages.evaluate.trajectory_report import (
@@ -72,33 +73,32 @@ PRED_B = pred_table(
 
 def test_hand_computed_two_methods_four_recall_levels():
     report = evaluate_trajectories(GT, {"A": PRED_A, "B": PRED_B}, num_recalls=4, max_ade=4.0)
-    a, b = report["methods"]["A"], report["methods"]["B"]
-    assert report["common_recall"] == pytest.approx(0.25, abs=1e-12)
-    assert a["num_gt"] == b["num_gt"] == 4
-    assert a["num_true_positives"] == 3 and b["num_true_positives"] == 1
-    assert a["max_recall"] == pytest.approx(0.75, abs=1e-12)
-    assert b["max_recall"] == pytest.approx(0.25, abs=1e-12)
+    a, b = report.methods["A"], report.methods["B"]
+    assert report.common_recall == pytest.approx(0.25, abs=1e-12)
+    assert a.num_gt == b.num_gt == 4
+    assert a.num_true_positives == 3 and b.num_true_positives == 1
+    assert a.max_recall == pytest.approx(0.75, abs=1e-12)
+    assert b.max_recall == pytest.approx(0.25, abs=1e-12)
     expected_a = [[0.25, 0.2, 0.2], [0.5, 0.6, 0.6], [0.75, 0.9, 3.7 / 3]]
-    np.testing.assert_allclose(a["curve"], expected_a, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(b["curve"], [[0.25, 1.25, 1.5]], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a.curve, expected_a, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(b.curve, [[0.25, 1.25, 1.5]], rtol=0, atol=1e-9)
     # integrated only up to the common recall 0.25: the first level
-    assert a["aade"] == pytest.approx(0.2, abs=1e-9) and a["afde"] == pytest.approx(0.2, abs=1e-9)
-    assert b["aade"] == pytest.approx(1.25, abs=1e-9) and b["afde"] == pytest.approx(1.5, abs=1e-9)
-    assert set(report) == {"common_recall", "methods"}
-    assert set(a) == {"aade", "afde", "max_recall", "num_gt", "num_true_positives", "curve"}
+    assert a.aade == pytest.approx(0.2, abs=1e-9) and a.afde == pytest.approx(0.2, abs=1e-9)
+    assert b.aade == pytest.approx(1.25, abs=1e-9) and b.afde == pytest.approx(1.5, abs=1e-9)
+    assert list(report.methods) == ["A", "B"] and a.matched_share is None  # attribution is the stage's
 
 
 def test_forty_recall_levels_and_single_method():
     report = evaluate_trajectories(GT, {"A": PRED_A}, num_recalls=40)
-    a = report["methods"]["A"]
+    a = report.methods["A"]
     # k = ceil(l * 4 / 40): levels 1-10 use 1 pair, 11-20 two, 21-30 three; 31-40 unreachable
-    curve = np.array(a["curve"])
+    curve = np.array(a.curve)
     assert curve.shape == (30, 3)
     np.testing.assert_allclose(curve[:, 0], np.arange(1, 31) / 40, atol=1e-12)
     np.testing.assert_allclose(curve[:, 1], np.repeat([0.2, 0.6, 0.9], 10), atol=1e-9)
-    assert report["common_recall"] == pytest.approx(0.75)
-    assert a["aade"] == pytest.approx((0.2 + 0.6 + 0.9) / 3, abs=1e-9)
-    assert a["afde"] == pytest.approx((0.2 + 0.6 + 3.7 / 3) / 3, abs=1e-9)
+    assert report.common_recall == pytest.approx(0.75)
+    assert a.aade == pytest.approx((0.2 + 0.6 + 0.9) / 3, abs=1e-9)
+    assert a.afde == pytest.approx((0.2 + 0.6 + 3.7 / 3) / 3, abs=1e-9)
 
 
 def test_gating_happens_before_the_assignment():
@@ -110,7 +110,7 @@ def test_gating_happens_before_the_assignment():
 
 def test_max_ade_threshold_drops_pairs():
     report = evaluate_trajectories(GT, {"A": PRED_A}, num_recalls=4, max_ade=1.2)
-    assert report["methods"]["A"]["num_true_positives"] == 2  # the ADE-1.5 pair is rejected
+    assert report.methods["A"].num_true_positives == 2  # the ADE-1.5 pair is rejected
 
 
 def test_prediction_missing_a_step_is_refused():
@@ -133,8 +133,8 @@ def test_duplicates_and_bad_steps_are_refused():
 def test_no_common_level_gives_null_aade():
     none = pred_table([("s1", 1, 0, [(90.0, 0.0), (91.0, 0.0)])])
     report = evaluate_trajectories(GT, {"A": PRED_A, "none": none}, num_recalls=4)
-    assert report["common_recall"] == 0.0
-    assert report["methods"]["A"]["aade"] is None and report["methods"]["none"]["curve"] == []
+    assert report.common_recall == 0.0
+    assert report.methods["A"].aade is None and report.methods["none"].curve == []
 
 
 trajectory = st.lists(st.tuples(st.floats(-50, 50), st.floats(-50, 50)), min_size=3, max_size=3)
@@ -157,8 +157,8 @@ def test_properties_perfect_prediction_and_far_false_positive(objects, far):
     )
     perfect = _pred3(pred_rows)
     report = evaluate_trajectories(gt, {"perfect": perfect}, num_recalls=40)
-    m = report["methods"]["perfect"]
-    assert m["max_recall"] == 1.0 and m["aade"] == 0.0 and m["afde"] == 0.0
+    m = report.methods["perfect"]
+    assert m.max_recall == 1.0 and m.aade == 0.0 and m.afde == 0.0
     # a far-off false positive in every sample changes nothing
     extra = pred_rows + [(s, 999, 0, [far, far, far]) for s in {o[0] for o in objects}]
     again = evaluate_trajectories(gt, {"perfect": _pred3(extra)}, num_recalls=40)
@@ -205,6 +205,9 @@ def test_cli_writes_json_and_plot(tmp_path):
     assert result.output.strip().splitlines()[-1] == str(out)
     report = json.loads(out.read_text())
     assert report["methods"]["B"]["aade"] == pytest.approx(1.25, abs=1e-9)
+    # the file's keys in field order; files outside the store are never attributed (no matched_share)
+    assert list(report) == ["common_recall", "methods"] and list(report["methods"]) == ["A", "B"]
+    assert list(report["methods"]["A"]) == ["aade", "afde", "max_recall", "num_gt", "num_true_positives", "curve"]
     assert out.with_suffix(".png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     bad = CliRunner().invoke(
         evaluate_app,
@@ -235,8 +238,11 @@ def test_stage_entry_reads_artifacts(tmp_path):
     b_art = make("b", {PREDICTIONS_FILE: PRED_B})
     params = TrajectoryEvalParams(num_recalls=4)
     art = run_evaluate_trajectories(store, params, gt_art.version, {"A": gt_art.version, "B": b_art.version})
-    report = art.read_json("trajectory_metrics.json")
-    assert report["methods"]["A"]["aade"] == pytest.approx(0.2, abs=1e-9)
+    report = trajectory_report(art)
+    assert report.methods["A"].aade == pytest.approx(0.2, abs=1e-9)
+    # the artifacts hold no tracks: nothing to attribute, written as null
+    assert [m.matched_share for m in report.methods.values()] == [None, None]
+    assert b'"matched_share": null' in art.read_bytes(TRAJECTORY_REPORT_FILE)
     assert art.read_bytes("ade_over_recall.png")[:4] == b"\x89PNG"
     again = run_evaluate_trajectories(
         store, params, gt_art.version, {"A": gt_art.version, "B": b_art.version}

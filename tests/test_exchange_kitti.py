@@ -15,6 +15,7 @@ from flows.detect_folder import detect_folder
 from flows.kitti_exchange import NOMINAL_CALIB, export_scans, import_detections, read_detections_file
 from schemas.detections import DETECTIONS_FILE
 from schemas.meta import DetectionsMeta
+from schemas.reports import MethodTrajectoryScores
 from schemas.trajectories import GROUND_TRUTH_FILE, PREDICTIONS_FILE, SEQUENCE_TRACKS_FILE
 from stages.baselines.stage import BaselineParams, run_baseline
 from stages.core.datasets import load_dataset
@@ -34,12 +35,12 @@ PAST, FUTURE, STRIDE, FRAMES = 4, 3, 4, 16
 TRACK = TrackParams(past=PAST, future=FUTURE, stride=STRIDE, future_detections="forecasts")
 
 
-def spf2_aade(store: ArtifactStore, dataset: str, real: str, forecast: str) -> dict:
+def spf2_aade(store: ArtifactStore, dataset: str, real: str, forecast: str) -> MethodTrajectoryScores:
     """Track past real + forecast detections, read the tracked trajectories off and score them."""
     tracks = run_track(store, TRACK, dataset, real, forecast)
     art = run_forecast_tracks(store, TrajectoryForecastParams(forecaster="tracked"), tracks.version)
     report = evaluate_trajectories(art.read_table(GROUND_TRUTH_FILE), {"spf2": art.read_table(PREDICTIONS_FILE)})
-    return report["methods"]["spf2"]
+    return report.methods["spf2"]
 
 
 def sorted_labels(path) -> tuple[list[str], np.ndarray]:
@@ -120,12 +121,12 @@ def test_external_detections_on_exported_forecasts_give_the_pipelines_aade(world
     np.testing.assert_allclose(boxes[1], boxes[0], atol=0.011)
     pipeline = spf2_aade(store, dataset, inside["real"], inside["forecast"])
     exchanged = spf2_aade(store, dataset, outside["real"][0], outside["forecast"][0])
-    print(f"AADE in-pipeline {pipeline['aade']:.4f}, exchanged {exchanged['aade']:.4f}; "
-          f"AFDE {pipeline['afde']:.4f}, {exchanged['afde']:.4f}; max recall {pipeline['max_recall']:.3f}")
-    assert pipeline["num_gt"] == exchanged["num_gt"] > 10
-    assert exchanged["max_recall"] == pipeline["max_recall"] > 0.3
-    assert exchanged["aade"] == pytest.approx(pipeline["aade"], abs=0.01)
-    assert exchanged["afde"] == pytest.approx(pipeline["afde"], abs=0.01)
+    print(f"AADE in-pipeline {pipeline.aade:.4f}, exchanged {exchanged.aade:.4f}; "
+          f"AFDE {pipeline.afde:.4f}, {exchanged.afde:.4f}; max recall {pipeline.max_recall:.3f}")
+    assert pipeline.num_gt == exchanged.num_gt > 10
+    assert exchanged.max_recall == pipeline.max_recall > 0.3
+    assert exchanged.aade == pytest.approx(pipeline.aade, abs=0.01)
+    assert exchanged.afde == pytest.approx(pipeline.afde, abs=0.01)
 
 
 def test_exported_detections_are_the_label_files_of_the_external_run(world):

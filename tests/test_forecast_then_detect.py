@@ -70,7 +70,7 @@ def spf2(store, dataset, real, forecast=None, motions=None, **update):
                        forecast.version if forecast else None, motions.version if motions else None)
     art = run_forecast_tracks(store, TrajectoryForecastParams(forecaster="tracked"), tracks.version)
     report = evaluate_trajectories(art.read_table(GROUND_TRUTH_FILE), {"m": art.read_table(PREDICTIONS_FILE)})
-    return tracks, art, report["methods"]["m"]
+    return tracks, art, report.methods["m"]
 
 
 def test_perfect_forecasts_with_oracle_ego_recover_the_future(world):
@@ -79,7 +79,7 @@ def test_perfect_forecasts_with_oracle_ego_recover_the_future(world):
     assert "ego: oracle" in tracks.read_meta(TracksMeta).future_detections and FUTURE_TRACKS_FILE in tracks.files
     steps = tracks.read_table(FUTURE_TRACKS_FILE).column("step").to_numpy()
     assert steps.min() == 1 and steps.max() == FUTURE
-    assert m["max_recall"] == 1.0 and m["aade"] < 0.05 and m["afde"] < 0.1
+    assert m.max_recall == 1.0 and m.aade < 0.05 and m.afde < 0.1
     # the true future scans' detections are the same boxes: the same trajectories
     _, observed, _ = spf2(store, dataset, real, future_detections="observed", ego="oracle")
     np.testing.assert_allclose(observed.read_table(PREDICTIONS_FILE).column("x").to_numpy(),
@@ -97,7 +97,7 @@ def test_estimated_ego_is_used_and_matters(world):
     # ignoring the ego motion (10 m/s) leaves the forecast boxes where the ego was at t0: far off
     _, _, frozen = spf2(store, dataset, real, forecast, ego_artifact(store, dataset, False), future_detections="forecasts",
                         ego="estimated")
-    assert frozen["num_true_positives"] == 0 or frozen["aade"] > 1.0
+    assert frozen.num_true_positives == 0 or frozen.aade > 1.0
     with pytest.raises(InputError, match="ego artifact"):
         run_track(store, TRACK.model_copy(update={"future_detections": "forecasts", "ego": "estimated"}), dataset.version,
                   real.version, forecast.version)

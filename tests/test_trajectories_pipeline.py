@@ -138,13 +138,13 @@ def test_oracle_constant_velocity_is_nearly_perfect(world):
     gt = art.read_table(GROUND_TRUTH_FILE)
     pred = art.read_table(PREDICTIONS_FILE)
     report = evaluate_trajectories(gt, {"cv": pred})
-    m = report["methods"]["cv"]
+    m = report.methods["cv"]
     # the object that leaves at frame 25 gives GT with missing steps; cars only (4 ids at most)
     assert set(gt.column("track_id").to_pylist()) == {1, 2, 3, 5}
     samples = set(gt.column("sample").to_pylist())
     assert len(samples) == len(range(0, FRAMES - 14 + 1, 3))
-    assert m["max_recall"] == 1.0
-    assert m["aade"] < 0.05 and m["afde"] < 0.1  # constant velocity objects, exact boxes
+    assert m.max_recall == 1.0
+    assert m.aade < 0.05 and m.afde < 0.1  # constant velocity objects, exact boxes
 
 
 def test_detections_artifact_with_noise_and_false_positives(world):
@@ -158,9 +158,9 @@ def test_detections_artifact_with_noise_and_false_positives(world):
     report = evaluate_trajectories(
         art.read_table(GROUND_TRUTH_FILE), {"cv": art.read_table(PREDICTIONS_FILE)}
     )
-    m = report["methods"]["cv"]
-    assert m["max_recall"] > 0.9
-    assert m["aade"] < 0.5
+    m = report.methods["cv"]
+    assert m.max_recall > 0.9
+    assert m.aade < 0.5
     again = run_track(store, TRACK, dataset.version, dets.version)
     assert again.version == tracks.version
     with pytest.raises(InputError, match="detections artifact"):
@@ -197,11 +197,8 @@ def test_lstm_deterministic_and_stochastic_forecasters(world):
     xy = np.c_[preds["sgan-20"].column("x").to_numpy(), preds["sgan-20"].column("y").to_numpy()]
     assert np.ptp(xy[modes == 0] - xy[modes == 1]) > 0  # modes differ
     report = evaluate_trajectories(gt, preds)
-    assert set(report["methods"]) == {"lstm", "sgan-1", "sgan-20"}
-    assert (
-        report["methods"]["sgan-20"]["num_true_positives"]
-        >= report["methods"]["sgan-1"]["num_true_positives"] - 2
-    )
+    assert set(report.methods) == {"lstm", "sgan-1", "sgan-20"}
+    assert report.methods["sgan-20"].num_true_positives >= report.methods["sgan-1"].num_true_positives - 2
     with pytest.raises(InputError, match="model_version"):
         run_forecast_tracks(store, TrajectoryForecastParams(forecaster="lstm"), tracks.version)
 
@@ -256,7 +253,7 @@ def test_kitti_tracking_detections_and_labels(world, tmp_path):
     assert gt_kitti.num_rows == gt_boxes.num_rows
     np.testing.assert_allclose(gt_kitti.column("x").to_numpy(), gt_boxes.column("x").to_numpy(), atol=1e-6)
     report = evaluate_trajectories(gt_kitti, {"cv": art.read_table(PREDICTIONS_FILE)})
-    assert report["methods"]["cv"]["max_recall"] == 1.0 and report["methods"]["cv"]["aade"] < 0.05
+    assert report.methods["cv"].max_recall == 1.0 and report.methods["cv"].aade < 0.05
     missing = params.model_copy(update={"kitti_names": {"toy0": "0042"}})
     with pytest.raises(InputError, match=r"0042\.txt"):
         run_track(store, missing, dataset.version)

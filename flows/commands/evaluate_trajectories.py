@@ -42,7 +42,7 @@ def register(app: typer.Typer) -> None:
         params = TrajectoryEvalParams(**given(num_recalls=num_recalls, max_ade=max_ade))
         report = evaluate_files(gt, _parse_preds(pred), params)
         write_report(report, out)
-        for name, m in report["methods"].items():
-            typer.echo(f"{name}: AADE {m['aade']} AFDE {m['afde']} max recall {m['max_recall']:.3f}")
-        typer.echo(f"common recall {report['common_recall']:.3f}")
+        for name, m in report.methods.items():
+            typer.echo(f"{name}: AADE {m.aade} AFDE {m.afde} max recall {m.max_recall:.3f}")
+        typer.echo(f"common recall {report.common_recall:.3f}")
         typer.echo(str(out))

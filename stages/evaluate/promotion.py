@@ -21,9 +21,9 @@ from schemas.meta import PipelineMeta
 from stages.core.code_identity import code_identity
 from stages.core.config import StageParams
 from stages.core.errors import InputError
+from stages.core.reports import trajectory_report
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
 from stages.evaluate.scaling_report import only_method_scores
-from stages.evaluate.trajectory_report import REPORT_FILE as TRAJECTORY_REPORT
 
 STAGE = "pipeline"
 PIPELINE_FILE = "pipeline.json"
@@ -146,10 +146,10 @@ def single_method_cd(evaluation: Artifact) -> float:
 
 def trajectory_scores(evaluation: Artifact, method: str) -> tuple[float | None, float | None]:
     """(AADE, AFDE) in metres of ``method`` in a trajectory evaluation (None: below the common recall)."""
-    methods = evaluation.read_json(TRAJECTORY_REPORT)["methods"]
+    methods = trajectory_report(evaluation).methods
     if method not in methods:
         raise InputError(f"trajectory evaluation {evaluation.version} has no method {method!r}; it has {sorted(methods)}")
-    return methods[method]["aade"], methods[method]["afde"]
+    return methods[method].aade, methods[method].afde
 
 
 def pipeline_scores(scans: Artifact, trajectories: Artifact, method: str) -> PipelineScores:

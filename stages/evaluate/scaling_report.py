@@ -19,17 +19,17 @@ import numpy as np
 from pydantic import Field
 
 from schemas.meta import ScalingMeta, SequenceMeta
+from schemas.reports import TrajectoryReport
 from stages.core.code_identity import code_identity
 from stages.core.config import StageParams
 from stages.core.datasets import load_dataset
 from stages.core.errors import InputError
 from stages.core.plots import pyplot
+from stages.core.reports import scan_settings, trajectory_report
 from stages.core.sequences import frames_table
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
-from stages.evaluate.trajectory_report import REPORT_FILE as TRAJECTORY_REPORT
 
 STAGE = "evaluate-scaling"
-SETTINGS_FILE = "settings.json"
 REPORT_JSON, FRONT_PAGE, PLOT = "scaling.json", "README.md", "scaling.png"
 METRICS = ("cd", "emd", "aade", "afde")
 LABELS = {"cd": "CD (m^2)", "emd": "EMD (m)", "aade": "SPF2 AADE (m)", "afde": "SPF2 AFDE (m)"}
@@ -67,12 +67,10 @@ def spf2_method(drives: int) -> str:
 
 def average_scores(evaluation: Artifact) -> dict[str, dict[str, float | None]]:
     """{method: {"cd": m^2, "emd": m, "frames": n}} over all steps (the ``*-avg`` setting) of a scan evaluation."""
-    if SETTINGS_FILE not in evaluation.files:
-        raise InputError(f"artifact {evaluation.stage}/{evaluation.version} is not a scan evaluation (no {SETTINGS_FILE})")
     return {
-        record["method"]: {"cd": record["cd"], "emd": record["emd"], "frames": record["frames"]}
-        for record in evaluation.read_json(SETTINGS_FILE)
-        if record["setting"].endswith("-avg")
+        record.method: {"cd": record.cd, "emd": record.emd, "frames": record.frames}
+        for record in scan_settings(evaluation)
+        if record.setting.endswith("-avg")
     }
 
 
@@ -113,20 +111,20 @@ def row(method: str, drives: int | None, hours: float | None, per_seed: dict[int
 
 def scaling_rows(
     params: ScalingReportParams, hours: list[float], identity: Values, scans: list[list[Values]],
-    reports: list[dict],
+    reports: list[TrajectoryReport],
 ) -> list[dict[str, object]]:
     """SPF2 rows (one per size), then Identity (scans only) and the references (trajectories only)."""
     rows = []
     for i, (drives, driven) in enumerate(zip(params.drives, hours, strict=True)):
         per_seed = {}
         for seed, seed_scans, report in zip(params.seeds, scans, reports, strict=True):
-            method = report["methods"][spf2_method(drives)]
-            per_seed[seed] = {**seed_scans[i], "aade": method["aade"], "afde": method["afde"]}
+            method = report.methods[spf2_method(drives)]
+            per_seed[seed] = {**seed_scans[i], "aade": method.aade, "afde": method.afde}
         rows.append(row(SPF2, drives, driven, per_seed))
     rows.append(row(IDENTITY, None, None, {seed: identity for seed in params.seeds}))
     for name in params.references:
         rows.append(row(name, None, None, {
-            seed: {k: report["methods"][name][k] for k in ("aade", "afde")}
+            seed: {"aade": report.methods[name].aade, "afde": report.methods[name].afde}
             for seed, report in zip(params.seeds, reports, strict=True)
         }))
     return rows
@@ -278,11 +276,11 @@ def check_shapes(params: ScalingReportParams, subsets: list[str], scans: list[li
         raise InputError(f"trajectories: {len(trajectories)} evaluations for {len(params.seeds)} seeds")
 
 
-def trajectory_report(evaluation: Artifact, params: ScalingReportParams) -> dict:
+def seed_trajectories(evaluation: Artifact, params: ScalingReportParams) -> TrajectoryReport:
     """The report of one seed's trajectory evaluation; InputError naming it when a size's SPF2 or a reference
     is missing."""
-    report = evaluation.read_json(TRAJECTORY_REPORT)
-    missing = [n for n in (*map(spf2_method, params.drives), *params.references) if n not in report["methods"]]
+    report = trajectory_report(evaluation)
+    missing = [n for n in (*map(spf2_method, params.drives), *params.references) if n not in report.methods]
     if missing:
         raise InputError(f"trajectories: evaluation {evaluation.version} has no methods {missing}")
     return report
@@ -297,9 +295,9 @@ def run_evaluate_scaling(
     check_shapes(params, subsets, scans, trajectories)
     hours = [driving_hours(store, subset) for subset in subsets]
     scores = [[only_method_scores(store.get(v)) for v in seed] for seed in scans]
-    reports = [trajectory_report(store.get(v), params) for v in trajectories]
+    reports = [seed_trajectories(store.get(v), params) for v in trajectories]
     rows = scaling_rows(params, hours, only_method_scores(store.get(identity)), scores, reports)
-    recalls = [report["common_recall"] for report in reports]
+    recalls = [report.common_recall for report in reports]
 
     def build(writer: ArtifactWriter) -> None:
         writer.write_json(REPORT_JSON, {"labelled_drives": params.labelled_drives, "seeds": list(params.seeds),

@@ -12,22 +12,23 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 from pydantic import Field
 
+from schemas.reports import SettingRecord, TrajectoryReport
 from stages.core.code_identity import code_identity
 from stages.core.config import StageParams
 from stages.core.errors import InputError
+from stages.core.reports import scan_settings, trajectory_report
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
 from stages.evaluate.detection_report import REPORT_FILE as DETECTION_REPORT
 from stages.evaluate.table1 import ORACLE_ORDER, method_order
 from stages.evaluate.table3 import TrajectoryMethod
 from stages.evaluate.tracking_report import REPORT_FILE as TRACKING_REPORT
-from stages.evaluate.trajectory_report import REPORT_FILE as TRAJECTORY_REPORT
 
 STAGE = "evaluate-seeds"
-SETTINGS_FILE = "settings.json"
 EVALUATIONS = ("scans", "trajectories", "detection", "tracking")
 
 
@@ -73,16 +74,21 @@ def _by_seed(runs: list[dict[str, Artifact]], kind: str, name: str) -> list:
     return [run[kind].read_json(name) for run in runs]
 
 
+def _setting_score(record: SettingRecord | None, metric: str) -> float | None:
+    """``metric`` (``cd`` or ``emd``) of a seed's record (None where the seed has no such record)."""
+    return None if record is None else getattr(record, metric)
+
+
 def table1_section(runs: list[dict[str, Artifact]]) -> list[str]:
     """Table 1 over seeds: rows (setting, CD / EMD), one column per method, cells mean ± std."""
-    per_seed = _by_seed(runs, "scans", SETTINGS_FILE)
-    methods = method_order(sorted({r["method"] for r in per_seed[0]}))
-    settings = list(dict.fromkeys(r["setting"] for r in per_seed[0]))
-    lookup = [{(r["setting"], r["method"]): r for r in seed} for seed in per_seed]
+    per_seed = [scan_settings(run["scans"]) for run in runs]
+    methods = method_order(sorted({r.method for r in per_seed[0]}))
+    settings = list(dict.fromkeys(r.setting for r in per_seed[0]))
+    lookup = [{(r.setting, r.method): r for r in seed} for seed in per_seed]
     lines = ["| Setting | Metric | " + " | ".join(methods) + " |", "|---|---|" + "---:|" * len(methods)]
     for setting in settings:
         for metric, label in (("cd", "CD (m^2)"), ("emd", "EMD (m)")):
-            cells = [cell([seed.get((setting, m), {}).get(metric) for seed in lookup]) for m in methods]
+            cells = [cell([_setting_score(seed.get((setting, m)), metric) for seed in lookup]) for m in methods]
             lines.append(f"| {setting} | {label} | " + " | ".join(cells) + " |")
     oracles = [m for m in methods if m in ORACLE_ORDER]
     note = f" {', '.join(oracles)} use future information (oracles, never ranked)." if oracles else ""
@@ -90,18 +96,20 @@ def table1_section(runs: list[dict[str, Artifact]]) -> list[str]:
             f"Truth: the raw scans.{note} Per seed: `seed-N/scans/`.", "", *lines, ""]
 
 
-def _method_values(reports: list[dict], name: str, key: str) -> list[float | None]:
-    return [report["methods"].get(name, {}).get(key) for report in reports]
+def _method_values(reports: list[TrajectoryReport], name: str, key: str) -> list[Any]:
+    """Each seed's ``key`` (``aade``, ``afde`` or ``matched_share``) of method ``name`` (None in a seed that
+    did not evaluate it)."""
+    return [None if (scores := report.methods.get(name)) is None else getattr(scores, key) for report in reports]
 
 
 def table3_section(runs: list[dict[str, Artifact]], methods: dict[str, TrajectoryMethod]) -> list[str]:
     """The Table 3 analogue over seeds: AADE / AFDE (K = 1, 20) mean ± std, matched % by step (mean)."""
-    reports = _by_seed(runs, "trajectories", TRAJECTORY_REPORT)
-    recalls = ", ".join(f"{r['common_recall']:.3f}" for r in reports)
+    reports = [trajectory_report(run["trajectories"]) for run in runs]
+    recalls = ", ".join(f"{r.common_recall:.3f}" for r in reports)
     rows: dict[tuple[str, str], dict[int, str]] = {}
     info: dict[tuple[str, str], TrajectoryMethod] = {}
     for name, method in methods.items():
-        if name in reports[0]["methods"]:
+        if name in reports[0].methods:
             key = (method.detector, method.row)
             rows.setdefault(key, {})[method.samples] = name
             info.setdefault(key, method)
@@ -123,7 +131,7 @@ def table3_section(runs: list[dict[str, Artifact]], methods: dict[str, Trajector
             "**Verdict.** " + seeds_verdict(reports, methods), ""]
 
 
-def _rival(reports: list[dict], methods: dict[str, TrajectoryMethod], keep: Callable[[TrajectoryMethod], bool]
+def _rival(reports: list[TrajectoryReport], methods: dict[str, TrajectoryMethod], keep: Callable[[TrajectoryMethod], bool]
            ) -> str | None:
     """The method among those ``keep`` selects with the lowest mean AADE over seeds (all seeds scored)."""
     scored = [(stats[0], n) for n, m in methods.items()
@@ -131,7 +139,7 @@ def _rival(reports: list[dict], methods: dict[str, TrajectoryMethod], keep: Call
     return min(scored)[1] if scored else None
 
 
-def seeds_verdict(reports: list[dict], methods: dict[str, TrajectoryMethod]) -> str:
+def seeds_verdict(reports: list[TrajectoryReport], methods: dict[str, TrajectoryMethod]) -> str:
     """The SPF2 headline against the best detect-then-forecast method (K = 1 and 20) and the tracker-only
     control of the same detector: a difference counts only when it exceeds two standard errors."""
     head = next((n for n, m in methods.items() if m.headline), None)

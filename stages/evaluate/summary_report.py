@@ -17,12 +17,14 @@ import io
 from pydantic import Field
 
 from schemas.meta import ModelMeta, ScanEvaluationMeta
+from schemas.reports import TrajectoryReport
 from stages.core.code_identity import code_identity
 from stages.core.config import StageParams
+from stages.core.reports import trajectory_report
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
 from stages.evaluate.table3 import TrajectoryMethod, table3_markdown, verdict
 from stages.evaluate.tracking_report import TABLE_FILE as TRACKING_TABLE
-from stages.evaluate.trajectory_report import PLOT_FILE, REPORT_FILE
+from stages.evaluate.trajectory_report import PLOT_FILE
 
 STAGE = "evaluate-summary"
 TRUTH_NAMES = {"points": "the raw scans (points table)", "rangemap": "range-map reconstructions of the true scans"}
@@ -41,25 +43,25 @@ class SummaryParams(StageParams):
     """How the leading SPFNet was chosen among several candidates, said above the training table."""
 
 
-def trajectory_table(report: dict) -> str:
+def trajectory_table(report: TrajectoryReport) -> str:
     """Markdown table: method, AADE, AFDE (m) up to the common recall, max recall, true positives / GT."""
     lines = [
-        f"Common recall: {report['common_recall']:.3f}",
+        f"Common recall: {report.common_recall:.3f}",
         "",
         "| method | AADE (m) | AFDE (m) | max recall | true positives / GT |",
         "|---|---:|---:|---:|---:|",
     ]
-    for name, method in report["methods"].items():
-        aade = "-" if method["aade"] is None else f"{method['aade']:.4f}"
-        afde = "-" if method["afde"] is None else f"{method['afde']:.4f}"
+    for name, method in report.methods.items():
+        aade = "-" if method.aade is None else f"{method.aade:.4f}"
+        afde = "-" if method.afde is None else f"{method.afde:.4f}"
         lines.append(
-            f"| {name} | {aade} | {afde} | {method['max_recall']:.3f} | "
-            f"{method['num_true_positives']} / {method['num_gt']} |"
+            f"| {name} | {aade} | {afde} | {method.max_recall:.3f} | "
+            f"{method.num_true_positives} / {method.num_gt} |"
         )
     return "\n".join(lines)
 
 
-def _table3_section(params: SummaryParams, report: dict) -> list[str]:
+def _table3_section(params: SummaryParams, report: TrajectoryReport) -> list[str]:
     """The Table 3 analogue, its verdict and what it was measured with (nothing without method rows)."""
     if not params.methods:
         return []
@@ -127,7 +129,7 @@ def summary_markdown(
     """The front page text (links are relative to the report folder)."""
     table1 = scans.read_bytes("table1.md").decode().strip()
     pictures = [name for name in scans.files if name.endswith(".png")]
-    report = trajectories.read_json(REPORT_FILE)
+    report = trajectory_report(trajectories)
     versions = f"- scan evaluation `{scans.version}`, trajectory evaluation `{trajectories.version}`"
     if tracking is not None:
         versions += f", tracking evaluation `{tracking.version}`"

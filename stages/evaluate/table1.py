@@ -16,6 +16,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from schemas.reports import SettingRecord
+
 if TYPE_CHECKING:
     import pandas as pd
 
@@ -59,8 +61,8 @@ def frame_interval(frames: pd.DataFrame) -> float:
     return float(first.median()) if len(first) else float(frames["seconds"].min())
 
 
-def setting_records(frames: pd.DataFrame, horizons: tuple[float, ...], dataset: str) -> list[dict]:
-    """One record per (setting, method): setting, horizon, method, forecast, cd, cd_sum, emd, frames, empty."""
+def setting_records(frames: pd.DataFrame, horizons: tuple[float, ...], dataset: str) -> list[SettingRecord]:
+    """One record per (setting, method): per method (by name), its horizons (s) in order, then its average."""
     half = frame_interval(frames) / 2
     reach = frames.groupby("forecast")["seconds"].max()
     records = []
@@ -78,19 +80,27 @@ def setting_records(frames: pd.DataFrame, horizons: tuple[float, ...], dataset: 
     return records
 
 
-def _setting(setting: str, horizon: float, method: str, forecast: str, rows: pd.DataFrame) -> dict:
+def _setting(setting: str, horizon: float, method: str, forecast: str, rows: pd.DataFrame) -> SettingRecord:
+    """The record of one setting from the frame scores it covers (rows without ``cd`` count as empty)."""
     scored = rows.dropna(subset=["cd"])
-    return {
-        "setting": setting,
-        "horizon": horizon,
-        "method": method,
-        "forecast": forecast,
-        "cd": _clean(scored["cd"].mean()),
-        "cd_sum": _clean(scored["cd_sum"].mean()),
-        "emd": _clean(scored["emd"].mean()),
-        "frames": len(scored),
-        "empty": int(len(rows) - len(scored)),
-    }
+    return SettingRecord(
+        setting=setting,
+        horizon=horizon,
+        method=method,
+        forecast=forecast,
+        cd=_clean(scored["cd"].mean()),
+        cd_sum=_clean(scored["cd_sum"].mean()),
+        emd=_clean(scored["emd"].mean()),
+        frames=len(scored),
+        empty=int(len(rows) - len(scored)),
+    )
+
+
+def settings_frame(settings: list[SettingRecord]) -> pd.DataFrame:
+    """The records as a frame: one row per record, one column per field."""
+    import pandas as pd
+
+    return pd.DataFrame([record.model_dump() for record in settings])
 
 
 def method_order(methods: list[str]) -> list[str]:
@@ -99,11 +109,11 @@ def method_order(methods: list[str]) -> list[str]:
     return known + sorted(m for m in methods if m not in known)
 
 
-def table1(settings: list[dict]) -> pd.DataFrame:
+def table1(settings: list[SettingRecord]) -> pd.DataFrame:
     """Rows (setting, metric), columns methods: the Table-1 layout."""
     import pandas as pd
 
-    frame = pd.DataFrame(settings)
+    frame = settings_frame(settings)
     methods = method_order(sorted(frame["method"].unique()))
     rows = []
     for setting in dict.fromkeys(frame["setting"]):
@@ -142,11 +152,11 @@ def table_markdown(table: pd.DataFrame) -> str:
     return "\n".join(lines) + "\n"
 
 
-def findings(settings: list[dict]) -> list[str]:
+def findings(settings: list[SettingRecord]) -> list[str]:
     """Plain sentences: where each non-baseline method does and does not beat every baseline."""
     import pandas as pd
 
-    frame = pd.DataFrame(settings)
+    frame = settings_frame(settings)
     ours = [m for m in method_order(sorted(frame["method"].unique()))
             if m not in BASELINE_ORDER and m not in ORACLE_ORDER]
     lines = []
@@ -173,14 +183,12 @@ def findings(settings: list[dict]) -> list[str]:
 
 
 def report_markdown(
-    table: pd.DataFrame, settings: list[dict], truth: str, emd_points: int, seed: int, sources: dict[str, str]
+    table: pd.DataFrame, settings: list[SettingRecord], truth: str, emd_points: int, seed: int, sources: dict[str, str]
 ) -> str:
     """The whole scan report: protocol, Table 1, findings, and which artifact gave each column."""
-    import pandas as pd
-
     truth_text = ("the raw scans (points table)" if truth == "points"
                   else "the range-map reconstruction of each true scan (frames table)")
-    counts = pd.DataFrame(settings).groupby("method")[["frames", "empty"]].max()
+    counts = settings_frame(settings).groupby("method")[["frames", "empty"]].max()
     parts = [
         "# Scan forecasting: Chamfer distance and EMD (Table 1 layout)\n",
         f"Truth: {truth_text}. Predictions: each forecast range map unprojected at its valid mask pixels.\n",

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import pyarrow as pa
 
+from schemas.reports import MethodTrajectoryScores, TrajectoryReport
 from schemas.trajectories import num_steps_of
 from stages.core.errors import InputError
 
@@ -313,12 +314,10 @@ def evaluate_trajectories(
     num_recalls: int = 40,
     max_ade: float = 4.0,
     sources: dict[str, str] | None = None,
-) -> dict:
-    """Evaluate several methods on the same ground truth; returns the report dictionary (JSON-ready).
-
-    `{"common_recall": r, "methods": {NAME: {"aade", "afde", "max_recall", "num_gt",
-    "num_true_positives", "curve": [[recall, ade, fde], ...]}}}`. AADE/AFDE are None when the common
-    recall is below 1 / L. `sources` names each input (file or artifact) in error messages.
+) -> TrajectoryReport:
+    """Evaluate several methods on the same ground truth: the report, methods in the order given (no
+    ``matched_share``: attribution is the trajectory stage's). AADE/AFDE are None when the common recall is
+    below 1 / L. `sources` names each input (file or artifact) in error messages.
     """
     if not pred_tables:
         raise InputError("no predictions to evaluate: give at least one method")
@@ -338,12 +337,12 @@ def evaluate_trajectories(
     for name, p in pairs.items():
         curve = recall_curve(p, num_recalls)
         used = curve[:num_common]
-        methods[name] = {
-            "aade": float(used[:, 1].mean()) if num_common else None,
-            "afde": float(used[:, 2].mean()) if num_common else None,
-            "max_recall": p.ade.size / p.num_gt,
-            "num_gt": int(p.num_gt),
-            "num_true_positives": int(p.ade.size),
-            "curve": curve.tolist(),
-        }
-    return {"common_recall": common_recall, "methods": methods}
+        methods[name] = MethodTrajectoryScores(
+            aade=float(used[:, 1].mean()) if num_common else None,
+            afde=float(used[:, 2].mean()) if num_common else None,
+            max_recall=p.ade.size / p.num_gt,
+            num_gt=int(p.num_gt),
+            num_true_positives=int(p.ade.size),
+            curve=curve.tolist(),
+        )
+    return TrajectoryReport(common_recall=common_recall, methods=methods)

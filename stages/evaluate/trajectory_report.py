@@ -12,8 +12,10 @@ import pyarrow.parquet as pq
 from pydantic import BaseModel, ConfigDict, Field
 
 from schemas.meta import TrajectoryEvaluationMeta
+from schemas.reports import TrajectoryReport
 from stages.core.code_identity import code_identity
 from stages.core.errors import InputError
+from stages.core.reports import write_trajectory_report
 from stages.core.store import Artifact, ArtifactStore
 from stages.core.tracks import future_steps, future_tracks, has_future_tracks, past_tracks
 from stages.core.trajectories import (
@@ -28,7 +30,6 @@ from stages.core.trajectories import (
 from stages.evaluate.trajectory_metrics import evaluate_trajectories
 
 STAGE = "evaluate-trajectories"
-REPORT_FILE = "trajectory_metrics.json"
 PLOT_FILE = "ade_over_recall.png"
 
 
@@ -43,7 +44,7 @@ class TrajectoryEvalParams(BaseModel):
     """Pairwise minADE (metres) above which a prediction/ground-truth pair is not a true positive."""
 
 
-def plot_ade_over_recall(report: dict, title: str = "ADE over recall") -> bytes:
+def plot_ade_over_recall(report: TrajectoryReport, title: str = "ADE over recall") -> bytes:
     """PNG of every method's ADE-over-recall curve (paper Figure 3, right), common recall marked."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -51,12 +52,12 @@ def plot_ade_over_recall(report: dict, title: str = "ADE over recall") -> bytes:
     fig = Figure(figsize=(5.0, 3.6), dpi=120)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
-    for name, method in report["methods"].items():
-        curve = method["curve"]
+    for name, method in report.methods.items():
+        curve = method.curve
         if curve:
-            label = name if method["aade"] is None else f"{name} (AADE {method['aade']:.3f})"
+            label = name if method.aade is None else f"{name} (AADE {method.aade:.3f})"
             ax.plot([c[0] for c in curve], [c[1] for c in curve], marker=".", label=label)
-    ax.axvline(report["common_recall"], color="grey", linestyle="--", linewidth=1, label="common recall")
+    ax.axvline(report.common_recall, color="grey", linestyle="--", linewidth=1, label="common recall")
     ax.set_xlabel("recall")
     ax.set_ylabel("ADE (m)")
     ax.set_xlim(0.0, 1.0)
@@ -82,8 +83,8 @@ def read_trajectory_file(path: str | Path) -> pa.Table:
 
 def evaluate_files(
     gt_path: str | Path, pred_paths: dict[str, str | Path], params: TrajectoryEvalParams
-) -> dict:
-    """Evaluate parquet trajectory files: ground truth and one file per method name -> report dict."""
+) -> TrajectoryReport:
+    """Evaluate parquet trajectory files: ground truth and one file per method name -> the report."""
     sources = {"__gt__": str(gt_path), **{name: str(p) for name, p in pred_paths.items()}}
     preds = {name: read_trajectory_file(p) for name, p in pred_paths.items()}
     return evaluate_trajectories(
@@ -91,11 +92,13 @@ def evaluate_files(
     )
 
 
-def write_report(report: dict, out_json: str | Path, out_png: str | Path | None = None) -> None:
-    """Write the report as JSON (and the ADE-over-recall PNG next to it unless out_png is given)."""
+def write_report(report: TrajectoryReport, out_json: str | Path, out_png: str | Path | None = None) -> None:
+    """Write the report of files as JSON, keys in field order and no ``matched_share`` (files are never
+    attributed), and the ADE-over-recall PNG next to it unless out_png is given."""
     out_json = Path(out_json)
     out_json.parent.mkdir(parents=True, exist_ok=True)
-    out_json.write_text(json.dumps(report, indent=2) + "\n")
+    fields = report.model_dump(exclude={"methods": {"__all__": {"matched_share"}}})
+    out_json.write_text(json.dumps(fields, indent=2) + "\n")
     png = Path(out_png) if out_png is not None else out_json.with_suffix(".png")
     png.write_bytes(plot_ade_over_recall(report))
 
@@ -145,6 +148,12 @@ def matched_shares(store: ArtifactStore, predictions: Artifact) -> list[float] |
     return [float(np.count_nonzero(observed[steps == k]) / alive) if alive else 0.0 for k in range(1, num_steps + 1)]
 
 
+def attributed(report: TrajectoryReport, shares: dict[str, list[float] | None]) -> TrajectoryReport:
+    """The report with each method's ``matched_share`` (`matched_shares`, by method name) set."""
+    methods = {name: scores.model_copy(update={"matched_share": shares[name]}) for name, scores in report.methods.items()}
+    return report.model_copy(update={"methods": methods})
+
+
 def run_evaluate_trajectories(
     store: ArtifactStore, params: TrajectoryEvalParams, gt_version: str, pred_versions: dict[str, str]
 ) -> Artifact:
@@ -161,22 +170,21 @@ def run_evaluate_trajectories(
     def build(writer) -> None:
         sources = {"__gt__": ground_truth_source(gt_art)}
         sources.update({n: predictions_source(a) for n, a in pred_arts.items()})
-        report = evaluate_trajectories(
+        scores = evaluate_trajectories(
             ground_truth_table(gt_art),
             {n: predictions_table(a) for n, a in pred_arts.items()},
             params.num_recalls,
             params.max_ade,
             sources=sources,
         )
-        for name, art in pred_arts.items():
-            report["methods"][name]["matched_share"] = matched_shares(store, art)
-        writer.write_json(REPORT_FILE, report)
+        report = attributed(scores, {name: matched_shares(store, art) for name, art in pred_arts.items()})
+        write_trajectory_report(writer, report)
         writer.write_bytes(PLOT_FILE, plot_ade_over_recall(report))
         writer.write_meta(
             TrajectoryEvaluationMeta(
                 methods={n: a.version for n, a in pred_arts.items()},
                 gt=gt_art.version,
-                common_recall=report["common_recall"],
+                common_recall=report.common_recall,
             )
         )
 
