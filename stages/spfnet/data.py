@@ -16,7 +16,7 @@ import numpy as np
 import pyarrow as pa
 
 from schemas.tables import frames_arrays
-from stages.core.datasets import DatasetView
+from stages.core.datasets import FRAMES_FILE, POINTS_FILE, DatasetView
 from stages.core.errors import InputError
 from stages.core.sequences import frames_table, points_table
 from stages.core.store import Artifact
@@ -99,7 +99,7 @@ def sequence_arrays(name: str, frames_table: pa.Table, points_table: pa.Table) -
         ranges=np.ascontiguousarray(arrays["range"][order], dtype=np.float32),
         masks=np.ascontiguousarray(arrays["mask"][order]),
         point_xyz=xyz,
-        point_offsets=_point_offsets(f"sequence {name} points.parquet", frames, point_frames),
+        point_offsets=_point_offsets(f"sequence {name} {POINTS_FILE}", frames, point_frames),
     )
 
 
@@ -108,7 +108,7 @@ def read_sequence(artifact: Artifact) -> SequenceArrays:
     frames = frames_table(artifact)
     points = points_table(artifact, columns=["frame", "x", "y", "z"])
     if frames.num_rows == 0:
-        raise InputError(f"sequence artifact {artifact.version}: frames.parquet has no rows")
+        raise InputError(f"sequence artifact {artifact.version}: {FRAMES_FILE} has no rows")
     name = frames.column("sequence")[0].as_py()
     return sequence_arrays(name, frames, points)
 

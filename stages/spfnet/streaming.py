@@ -17,7 +17,7 @@ from collections.abc import Callable
 import numpy as np
 
 from schemas.tables import spec_of
-from stages.core.datasets import DatasetView
+from stages.core.datasets import FRAMES_FILE, POINTS_FILE, DatasetView
 from stages.core.errors import InputError
 from stages.core.sequences import frames_row_group, frames_table, points_row_group
 from stages.core.store import Artifact
@@ -64,7 +64,7 @@ class SequenceFile:
         _, self.frames_meta = frames_row_group(artifact, 0, ["frame"])
         _, self.points_meta = points_row_group(artifact, 0, ["frame"])
         if light.num_rows == 0:
-            raise InputError(f"{self.source}: frames.parquet has no rows")
+            raise InputError(f"{self.source}: {FRAMES_FILE} has no rows")
         self.name = light.column("sequence")[0].as_py()
         file_frames = light.column("frame").to_numpy().astype(np.int64)
         self.order = np.argsort(file_frames, kind="stable")  # sorted row -> file row
@@ -74,7 +74,7 @@ class SequenceFile:
         self.timestamps = light.column("timestamp").to_numpy()[self.order]
         meta, points_meta = self.frames_meta, self.points_meta
         self.frame_groups = _group_starts([meta.row_group(g).num_rows for g in range(meta.num_row_groups)])
-        spec = spec_of(light.schema, f"{self.source} frames.parquet")
+        spec = spec_of(light.schema, f"{self.source} {FRAMES_FILE}")
         self.height, self.width = spec.height, spec.width
         counts = light.column("num_points").to_numpy().astype(np.int64)[self.order]
         self.point_offsets = np.concatenate([[0], np.cumsum(counts)])
@@ -84,7 +84,7 @@ class SequenceFile:
     def _check_points(self) -> None:
         """InputError unless points.parquet holds exactly num_points rows per frame, sorted by frame."""
         if self.point_groups[-1] != self.point_offsets[-1]:
-            raise InputError(f"{self.source}: points.parquet has {self.point_groups[-1]} rows but the frames "
+            raise InputError(f"{self.source}: {POINTS_FILE} has {self.point_groups[-1]} rows but the frames "
                              f"table counts {self.point_offsets[-1]} points")
         meta = self.points_meta
         column = meta.schema.to_arrow_schema().get_field_index("frame")
@@ -95,7 +95,7 @@ class SequenceFile:
                 continue
             expected = (self._frame_of_point(first), self._frame_of_point(last))
             if (stats.min, stats.max) != expected:
-                raise InputError(f"{self.source}: points.parquet row group {g} holds frames {stats.min}..{stats.max}"
+                raise InputError(f"{self.source}: {POINTS_FILE} row group {g} holds frames {stats.min}..{stats.max}"
                                  f", the frames table says {expected[0]}..{expected[1]} (not sorted by frame?)")
 
     def _frame_of_point(self, row: int) -> int:
