@@ -10,9 +10,10 @@ and after: the trainer's validation CD (mean form, m^2) beside Identity's, and E
 `--emd-points` subsamples with the project's protocol (stages/geometry/emd.py; seed per window and step), truth the raw
 future scans. Baseline in the same run: the plain `warp` base, the current default of ModelConfig.
 
-    python benchmarks/ego_base.py [--drives 8] [--first 5] [--steps 120] [--emd-points 1024]
+    python benchmarks/ego_base.py [--drives 8] [--first 5] [--steps 120] [--emd-points 1024] [--lr 1e-3]
+                                  [--bases warp,warp-fill] [--store DIR]
 
-Writes benchmarks/results/ego_base.json (and prints it).
+Writes benchmarks/results/ego_base_lr<lr>.json (and prints it).
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ from stages.core.training.distributed import ProcessContext
 from stages.geometry.emd import emd
 from stages.ingest.stage import IngestParams, run_ingest
 from stages.simulate.config import preset_params
-from stages.simulate.writer import prepare_root, simulate_and_write_drive
+from stages.simulate.writer import existing_drive_numbers, prepare_root, simulate_and_write_drive
 from stages.spfnet.presets import get_preset
 from stages.spfnet.trainer import TrainingRun, _tensor_batch
 
@@ -45,18 +46,19 @@ BASES = ("warp", "warp-fill")
 
 
 def make_dataset(store: ArtifactStore, first: int, drives: int) -> str:
-    """Simulate `bench-world` drives first..first+drives-1 and ingest them; returns the dataset version."""
+    """Simulate `bench-world` drives first..first+drives-1 (those not yet in the store's raw folder) and ingest
+    them (a cache hit when the store holds them already); returns the dataset version."""
     raw = Path(store.root) / "_raw"
     params = preset_params("bench-world", 0)
     prepare_root(raw, params)
-    for number in range(first, first + drives):
+    for number in sorted(set(range(first, first + drives)) - set(existing_drive_numbers(raw, params.date))):
         simulate_and_write_drive(params, number, raw)
     return run_ingest(store, IngestParams(source="kitti-raw", path=str(raw), preset="tiny-32x512")).version
 
 
-def training_run(store: ArtifactStore, dataset: str, base: str) -> TrainingRun:
-    """A TrainingRun of `bench-ego-residual` starting from base `base`."""
-    params = get_preset("bench-ego-residual", epochs=10_000)
+def training_run(store: ArtifactStore, dataset: str, base: str, lr: float) -> TrainingRun:
+    """A TrainingRun of `bench-ego-residual` starting from base `base`, at a constant learning rate `lr`."""
+    params = get_preset("bench-ego-residual", epochs=10_000, lr=lr)
     params = params.model_copy(update={"model": params.model.model_copy(update={"ego_base": base})})
     return TrainingRun(store, dataset, params, tempfile.mkdtemp(prefix="ego-base-"),
                        ProcessContext(0, 1, 0, torch.device("cpu")))
@@ -105,31 +107,36 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=120)
     parser.add_argument("--emd-points", type=int, default=1024)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--lr", type=float, default=1e-3, help="constant Adam learning rate (bench's: 1e-3)")
+    parser.add_argument("--bases", default=",".join(BASES), help="comma-separated; the ratios need both")
+    parser.add_argument("--store", help="an artifact store to reuse (its simulated drives and dataset)")
     args = parser.parse_args()
     if args.first <= 4:
         parser.error("drives 1-4 are bench's test drives: choose on others (--first 5 or later)")
     torch.set_num_threads(args.threads)
-    store = ArtifactStore(tempfile.mkdtemp(prefix="ego-base-store-"))
+    store = ArtifactStore(args.store or tempfile.mkdtemp(prefix="ego-base-store-"))
     started = time.perf_counter()
     dataset = make_dataset(store, args.first, args.drives)
-    result: dict = {"drives": list(range(args.first, args.first + args.drives)), "steps": args.steps,
+    bases = args.bases.split(",")
+    result: dict = {"drives": list(range(args.first, args.first + args.drives)), "steps": args.steps, "lr": args.lr,
                     "emd_points": args.emd_points, "threads": args.threads, "bases": {}}
-    for base in BASES:
-        run = training_run(store, dataset, base)
-        untrained = scores(run, args.emd_points, identity_emd=base == BASES[0])
+    for base in bases:
+        run = training_run(store, dataset, base, args.lr)
+        untrained = scores(run, args.emd_points, identity_emd=base == bases[0])
         print(f"{base} untrained: {untrained}", flush=True)
         wall = train(run, args.steps)
         trained = scores(run, args.emd_points)
         print(f"{base} after {args.steps} steps ({wall:.0f} s): {trained}", flush=True)
         result["bases"][base] = {"untrained": untrained, "trained": trained, "train_wall_s": wall,
                                  "val_windows": len(run.val_set), "train_windows": len(run.train_set)}
-    fill, warp = result["bases"]["warp-fill"], result["bases"]["warp"]
-    result["ratios_fill_over_warp"] = {
-        stage: {k: fill[stage][k] / warp[stage][k] for k in ("val_cd", "val_emd")} for stage in ("untrained", "trained")
-    }
+    if set(BASES) <= set(bases):
+        fill, warp = result["bases"]["warp-fill"], result["bases"]["warp"]
+        result["ratios_fill_over_warp"] = {
+            stage: {k: fill[stage][k] / warp[stage][k] for k in ("val_cd", "val_emd")} for stage in ("untrained", "trained")
+        }
     result["wall_s"] = time.perf_counter() - started
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "ego_base.json").write_text(json.dumps(result, indent=2) + "\n")
+    (RESULTS / f"ego_base_lr{args.lr:g}.json").write_text(json.dumps(result, indent=2) + "\n")
     print(json.dumps(result, indent=2))
 
 
