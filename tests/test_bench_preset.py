@@ -31,7 +31,10 @@ def test_bench_trains_three_decoders_on_16_drives_at_the_1s_horizon():
     windows = (train_drives - validation) * (simulate.frames_per_drive - 19)
     steps = BENCH_OPTIM.epochs * math.ceil(windows / BENCH_OPTIM.batch_size)
     assert steps == 328
-    assert set(bench.baselines) == {"identity", "gt-ego", "align-icp", "est-ego", "sceneflow", "true-ego"}
+    # the paper's five, the ego-residual decoder's own untrained start (Align-ICP+fill) and the oracle
+    assert set(bench.baselines) == {"identity", "gt-ego", "align-icp", "est-ego", "sceneflow", "align-icp-fill",
+                                    "true-ego"}
+    assert ego.model.ego_base == "warp-fill" and get_preset("tiny-ego").model.ego_base == "warp"
 
 
 def test_extra_training_presets_must_share_the_window():
