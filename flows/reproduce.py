@@ -264,8 +264,8 @@ PRESETS: dict[str, ReproduceConfig] = {
     # bench: the 1 s horizon (M = N = 10 at 10 Hz) on 24 drives of the `bench-world` simulate preset (the tiny
     # sensor in a world where ego motion matters: terrain, near structure, a moving ego; benchmarks/
     # motion_world.py), 4 test, 20 for training of which SPFNet holds 20% out for validation (16 training
-    # drives); three decoder candidates at the same budget (stages.spfnet.presets.BENCH_OPTIM): ego-compensated
-    # residual, Identity-residual and the paper's absolute decoder. The lowest validation CD leads (it feeds
+    # drives); three decoder candidates at the same steps (stages.spfnet.presets.BENCH_OPTIM, the ego one at lr
+    # 1e-4): ego-compensated residual, Identity-residual and the paper's absolute decoder. The lowest validation CD leads (it feeds
     # SPF2's trajectory rows, 3 seeds), the others are reference rows (first seed); Table 1 against the five
     # baselines, Align-ICP+fill (the ego-residual model's untrained start) and True-Ego (oracle).
     "bench": variant(

@@ -19,7 +19,8 @@ def test_bench_trains_three_decoders_on_16_drives_at_the_1s_horizon():
     simulate = bench.simulate_params()
     ego, residual, absolute = bench.all_train_params()  # the first feeds SPF2's trajectory rows
     assert (ego.model.output, residual.model.output, absolute.model.output) == ("ego-residual", "residual", "absolute")
-    assert ego.optim == absolute.optim == residual.optim == BENCH_OPTIM  # the same budget for all
+    assert absolute.optim == residual.optim == BENCH_OPTIM  # the same budget for all: the same steps, and
+    assert ego.optim == BENCH_OPTIM.model_copy(update={"lr": 1e-4})  # the ego decoder at the rate its start needs
     assert bench.seeds == 3 and len(bench.with_seed(1).all_train_params()) == 1  # 3 seeds of the first, 1 of others
     assert BENCH_OPTIM.lr_schedule == "constant"
     for params in (absolute, residual):

@@ -11,7 +11,8 @@ Identity's 1.02 and the residual one at 0.81 - an under-trained absolute model (
 kept falling, and a per-pixel mean map scores 8.43), not a limit of the paper's decoder. `tiny-ego` is
 `tiny` with the ego-residual output (corrections to the last scan warped by the past ICP ego motion,
 so it starts at the Align-ICP forecast). The `bench` presets train the absolute, residual and
-ego-residual decoders for the same budget (stages/spfnet/README.md).
+ego-residual decoders for the same steps; the ego-residual one starts from the filled Align-ICP forecast
+at lr 1e-4 (stages/spfnet/README.md).
 """
 
 from __future__ import annotations
@@ -44,6 +45,12 @@ scan. Chosen on four `bench-world` drives outside the test set (21-24, every 10t
 itself), where the filled base scored CD 0.965 m^2 and EMD 1.594 m (1,024 points) against 1.140 and 2.805 for
 the plain warp and 1.449 and 1.686 for Identity: the warp leaves 30% of the pixels empty (11.2k of 16.1k points).
 On `tiny`'s flat world the plain warp stays (`tiny-ego`; stages/spfnet/README.md)."""
+
+BENCH_EGO_OPTIM = BENCH_OPTIM.model_copy(update={"lr": 1e-4})
+"""The `bench` ego-residual decoder's budget: the same steps at lr 1e-4 (the paper's rate). It starts at the
+filled Align-ICP forecast, which lr 1e-3 left in 120 steps (validation CD 0.655 -> 0.736 m^2, EMD 1.529 ->
+1.611 m) and lr 1e-4 kept and improved on CD (0.644, EMD 1.544); benchmarks/ego_base.py, seed 0, on
+validation drives outside bench's test set."""
 
 TINY_POINT_MODEL = ModelConfig(
     kind="point",
@@ -88,7 +95,7 @@ PRESETS: dict[str, TrainParams] = {
             preset=f"bench-{output}",
             model=TINY_MODEL.model_copy(update={"output": output, "ego_base": BENCH_EGO_BASE[output]}),
             window=WindowConfig(past=10, future=10, stride=1, val_stride=2),
-            optim=BENCH_OPTIM,
+            optim=BENCH_EGO_OPTIM if output == "ego-residual" else BENCH_OPTIM,
         )
         for output in ("absolute", "residual", "ego-residual")
     },
