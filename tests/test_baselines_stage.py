@@ -85,7 +85,7 @@ def test_baseline_on_a_non_dataset_artifact_raises(toy) -> None:
 
 
 def test_align_icp_fill_keeps_every_align_icp_pixel_and_fills_from_the_last_scan(toy) -> None:
-    store, dataset, sequences = toy
+    store, dataset, _ = toy
     maps = {}
     for method in ("identity", "align-icp", "align-icp-fill"):
         artifact = run_baseline(store, params(method), dataset.version)

@@ -74,7 +74,7 @@ def test_fill_takes_the_last_scans_pixel_where_the_warp_left_one_empty() -> None
     up = np.eye(4)
     up[:3, 3] = (0.0, 0.0, -40.0)  # 40 m up per frame: every point falls below the lowest ring
     ranges, valid = warped_range_maps(scan, np.stack([up] * 2), 2, SPEC, fill=True)
-    plain, plain_valid = warped_range_maps(scan, np.stack([up] * 2), 2, SPEC)
+    _, plain_valid = warped_range_maps(scan, np.stack([up] * 2), 2, SPEC)
     assert not plain_valid.any()
     last_range, last_mask = project(scan.astype(np.float32), SPEC)
     assert all(np.array_equal(ranges[k], last_range) and np.array_equal(valid[k], last_mask) for k in range(2))
