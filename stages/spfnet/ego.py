@@ -42,8 +42,8 @@ class EgoBases:
     spec: RangeMapSpec
     future: int
     motions: dict[str, np.ndarray]
-    fill: bool = False
-    """Fill the warp's empty pixels from the last scan's range map (ModelConfig.ego_base `warp-fill`)."""
+    base: str = "warp"
+    """ModelConfig.ego_base: `warp`, or `warp-fill` (the warp's empty pixels from the last scan's range map)."""
 
     @classmethod
     def estimate(
@@ -51,7 +51,7 @@ class EgoBases:
     ) -> EgoBases:
         """Register every adjacent pair of every sequence once (the only ICP the model ever runs)."""
         motions = {s.name: estimate_motions(s, model.ego_icp, window.max_gap_factor) for s in sequences}
-        return cls(spec, window.future, motions, model.ego_base == "warp-fill")
+        return cls(spec, window.future, motions, model.ego_base)
 
     def window_base(self, source: FrameSource, window: Window) -> tuple[np.ndarray, np.ndarray]:
         """Base range (N, H, W) float32 metres and validity (N, H, W) bool of one window.
@@ -60,4 +60,5 @@ class EgoBases:
         """
         past = window.past_rows
         motions = self.motions[source.name][past[0] : past[-1]]
-        return warped_range_maps(source.points(window.origin_row), motions, self.future, self.spec, self.fill)
+        return warped_range_maps(source.points(window.origin_row), motions, self.future, self.spec,
+                                 fill=self.base == "warp-fill")
