@@ -6,9 +6,23 @@ from collections.abc import Callable
 
 import pytest
 
-from schemas.reports import MethodTrajectoryScores, SettingRecord, TrajectoryReport
+from schemas.reports import (
+    CategoryTracking,
+    ClearMot,
+    DetectionApRow,
+    MethodTrajectoryScores,
+    SettingRecord,
+    TrackingReport,
+    TrajectoryReport,
+)
 from stages.core.config import StageParams
-from stages.core.reports import SETTINGS_FILE, settings_json, write_trajectory_report
+from stages.core.reports import (
+    SETTINGS_FILE,
+    settings_json,
+    write_detection_ap,
+    write_tracking_report,
+    write_trajectory_report,
+)
 from stages.core.store import ArtifactStore, ArtifactWriter
 from stages.evaluate.seeds_report import SeedsReportParams, cell, comparison, mean_std, run_evaluate_seeds
 from stages.evaluate.table3 import TrajectoryMethod
@@ -54,20 +68,26 @@ def trajectories_report(seed: int) -> Callable[[ArtifactWriter], None]:
     return lambda w: write_trajectory_report(w, report)
 
 
+def detection_report(seed: int) -> Callable[[ArtifactWriter], None]:
+    rows = [DetectionApRow(label="clustering: real scans", detector="clustering", scans="real scans", step="all",
+                           category="Car", iou=0.5, ap_bev=75.5, ap_3d=70.0, num_gt=20, num_det=30 + seed)]
+    return lambda w: write_detection_ap(w, rows, "")
+
+
+def tracking_report(seed: int) -> Callable[[ArtifactWriter], None]:
+    mot = ClearMot(mota=0.4, motp=0.7, recall=0.8, precision=0.6, idsw=0, fp=4, fn=2, num_gt=10, num_matches=8)
+    car = CategoryTracking(clear_mot=mot, samota=0.5 + 0.01 * seed, amota=0.1, amotp=0.6, curve=[], min_iou=0.25,
+                           num_recalls=40)
+    report = TrackingReport(min_iou=0.25, num_recalls=40, x_range=(-40.0, 40.0), y_range=(-40.0, 40.0), min_points=5,
+                            methods={"clustering": {"Car": car}})
+    return lambda w: write_tracking_report(w, report, "")
+
+
 def evaluations(store: ArtifactStore, seed: int) -> dict[str, str]:
     """The four evaluations of one seed, each an artifact holding only its report, written by the stages'
-    writers (scans, trajectories) or as the stage writes its JSON (detection, tracking)."""
-    json_files = {
-        "detection": ("detection_ap.json", [
-            {"label": "clustering: real scans", "scans": "real scans", "step": "all", "category": "Car",
-             "iou": 0.5, "ap_bev": 75.5, "ap_3d": 70.0},
-        ]),
-        "tracking": ("tracking_metrics.json", {"methods": {"clustering": {"Car": {
-            "samota": 0.5 + 0.01 * seed, "amota": 0.1, "clear_mot": {"mota": 0.4}}}}}),
-    }
-    builds = {"scans": scans_report(seed), "trajectories": trajectories_report(seed)}
-    builds.update({kind: lambda w, name=name, data=data: w.write_json(name, data)
-                   for kind, (name, data) in json_files.items()})
+    writers."""
+    builds = {"scans": scans_report(seed), "trajectories": trajectories_report(seed),
+              "detection": detection_report(seed), "tracking": tracking_report(seed)}
     return {kind: store.run_stage(f"evaluate-{kind}", "test", Seed(seed=seed, kind=kind), [], build).version
             for kind, build in builds.items()}
 

@@ -1,6 +1,8 @@
 """SPF2's forecast-then-detect trajectories on a toy drive: tracking over past + forecast frames, both
 ego protocols, the tracked-trajectory forecaster, and the tracking evaluation of the same tracks."""
 
+import math
+
 import numpy as np
 import pytest
 from test_trajectories_pipeline import FRAMES, ToyParams, ego_pose, make_world, sensor_boxes
@@ -10,6 +12,7 @@ from schemas.ego import EGO_FILE, ego_table
 from schemas.meta import EgoMeta, TracksMeta
 from schemas.trajectories import FUTURE_TRACKS_FILE, GROUND_TRUTH_FILE, PREDICTIONS_FILE
 from stages.core.errors import InputError
+from stages.core.reports import tracking_markdown, tracking_report
 from stages.core.store import ArtifactStore
 from stages.evaluate.tracking_report import TrackingEvalParams, run_evaluate_tracking
 from stages.evaluate.trajectory_metrics import evaluate_trajectories
@@ -129,25 +132,23 @@ def test_sequence_tracks_are_scored_by_the_tracking_evaluation(world):
     oracle = run_track(store, TRACK.model_copy(update={"detections": "oracle"}), dataset.version)
     everywhere = TrackingEvalParams(x_range=(-1e3, 1e3), y_range=(-1e3, 1e3), min_points=0)
     art = run_evaluate_tracking(store, everywhere, dataset.version, {"exact": tracks.version, "oracle": oracle.version})
-    report = art.read_json("tracking_metrics.json")
+    report = tracking_report(art)
     for name in ("exact", "oracle"):
-        car = report["methods"][name]["Car"]
-        mot = car["clear_mot"]
+        car = report.methods[name]["Car"]
+        mot = car.clear_mot
         # 3 cars x 40 frames + car 5 for 25; the tracker coasts car 5 one frame after it leaves
         # (report_missed = 1): one false positive, nothing else
-        assert (mot["num_gt"], mot["fn"], mot["fp"], mot["idsw"]) == (145, 0, 1, 0)
-        assert mot["mota"] == pytest.approx(1 - 1 / 145) and mot["motp"] > 0.99
-        assert car["samota"] > 0.95
-    assert "| exact | Car |" in art.read_bytes("tracking.md").decode()
+        assert (mot.num_gt, mot.fn, mot.fp, mot.idsw) == (145, 0, 1, 0)
+        assert mot.mota == pytest.approx(1 - 1 / 145) and mot.motp > 0.99
+        assert car.samota > 0.95
+    assert "| exact | Car |" in tracking_markdown(art)
     # the AP table's visibility rule: the toy scans hold no points, so every true box is ignored, and so is
     # every tracker box on one; only the coasted box after car 5 left overlaps no true box and stays false
     unseen = run_evaluate_tracking(store, everywhere.model_copy(update={"min_points": 5}), dataset.version,
-                                   {"exact": tracks.version}).read_json("tracking_metrics.json")
-    mot = unseen["methods"]["exact"]["Car"]["clear_mot"]
-    assert (mot["num_gt"], mot["fn"], mot["fp"]) == (0, 0, 1)
-    assert "fewer than 5 scan points ignored" in run_evaluate_tracking(
-        store, everywhere.model_copy(update={"min_points": 5}), dataset.version, {"exact": tracks.version}
-    ).read_bytes("tracking.md").decode()
+                                   {"exact": tracks.version})
+    mot = tracking_report(unseen).methods["exact"]["Car"].clear_mot
+    assert (mot.num_gt, mot.fn, mot.fp) == (0, 0, 1) and math.isnan(mot.mota)  # no true box: MOTA undefined
+    assert "fewer than 5 scan points ignored" in tracking_markdown(unseen)
 
 
 def empty_forecast_detections(store):

@@ -2,8 +2,9 @@
 
 Input: detections artifacts by label (real scans or forecast scans, any detector). The AP rows come
 from stages.evaluate.detections.ap_table (true boxes of each artifact's dataset, visibility judged
-on the real scan of the frame); forecast scans are scored on all steps and per step k. Output:
-``detection_ap.json`` (the rows) and ``detection_ap.md`` (the table of the front page).
+on the real scan of the frame); forecast scans are scored on all steps and per step k. Output: the rows
+(schemas.reports.DetectionApRow) and their markdown table, the table of the front page, written by
+stages.core.reports.write_detection_ap.
 """
 
 from __future__ import annotations
@@ -12,16 +13,16 @@ import json
 
 from pydantic import Field
 
+from schemas.reports import DetectionApRow
 from stages.core.code_identity import code_identity
 from stages.core.config import StageParams
 from stages.core.errors import InputError
+from stages.core.reports import write_detection_ap
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
 from stages.evaluate.detection_metrics import EvalArea
 from stages.evaluate.detections import ap_table
 
 STAGE = "evaluate-detections"
-REPORT_FILE = "detection_ap.json"
-TABLE_FILE = "detection_ap.md"
 
 
 class DetectionEvalParams(StageParams):
@@ -37,7 +38,7 @@ class DetectionEvalParams(StageParams):
     """Forecast scans: also one row per forecast step k."""
 
 
-def ap_markdown(rows: list[dict], params: DetectionEvalParams) -> str:
+def ap_markdown(rows: list[DetectionApRow], params: DetectionEvalParams) -> str:
     """Markdown table of AP rows: detections, detector, scans, step, class, IoU, AP BEV, AP 3D, true boxes."""
     lines = [
         (
@@ -52,8 +53,8 @@ def ap_markdown(rows: list[dict], params: DetectionEvalParams) -> str:
     ]
     for r in rows:
         lines.append(
-            f"| {r['label']} | {r['detector']} | {r['scans']} | {r['step']} | {r['category']} | {r['iou']} | "
-            f"{r['ap_bev']:.1f} | {r['ap_3d']:.1f} | {r['num_gt']} | {r['num_det']} |"
+            f"| {r.label} | {r.detector} | {r.scans} | {r.step} | {r.category} | {r.iou} | "
+            f"{r.ap_bev:.1f} | {r.ap_3d:.1f} | {r.num_gt} | {r.num_det} |"
         )
     return "\n".join(lines)
 
@@ -67,9 +68,9 @@ def run_evaluate_detections(
     area = EvalArea(x_range=params.x_range, y_range=params.y_range, min_points=params.min_points)
 
     def build(writer: ArtifactWriter) -> None:
-        rows = ap_table(store, list(detections.items()), area, params.per_step)
-        writer.write_json(REPORT_FILE, rows)
-        writer.write_bytes(TABLE_FILE, ap_markdown(rows, params).encode())
+        table = ap_table(store, list(detections.items()), area, params.per_step)
+        rows = [DetectionApRow.model_validate(row) for row in table]
+        write_detection_ap(writer, rows, ap_markdown(rows, params))
 
     key = json.dumps(sorted(detections.items()))
     return store.run_stage(STAGE, code_identity(__name__), params, list(detections.values()), build, extra_key=key)

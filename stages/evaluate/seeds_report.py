@@ -17,16 +17,20 @@ from typing import Any
 import numpy as np
 from pydantic import Field
 
-from schemas.reports import SettingRecord, TrajectoryReport
+from schemas.reports import CategoryTracking, DetectionApRow, SettingRecord, TrajectoryReport
 from stages.core.code_identity import code_identity
 from stages.core.config import StageParams
 from stages.core.errors import InputError
-from stages.core.reports import scan_settings, trajectory_report
+from stages.core.reports import (
+    DETECTION_TABLE_FILE,
+    detection_ap,
+    scan_settings,
+    tracking_report,
+    trajectory_report,
+)
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
-from stages.evaluate.detection_report import REPORT_FILE as DETECTION_REPORT
 from stages.evaluate.table1 import ORACLE_ORDER, method_order
 from stages.evaluate.table3 import TrajectoryMethod
-from stages.evaluate.tracking_report import REPORT_FILE as TRACKING_REPORT
 
 STAGE = "evaluate-seeds"
 EVALUATIONS = ("scans", "trajectories", "detection", "tracking")
@@ -68,10 +72,6 @@ def comparison(a: Sequence[float], b: Sequence[float]) -> tuple[float, bool]:
     diff = float(a.mean() - b.mean())
     se = math.sqrt(a.var(ddof=1) / a.size + b.var(ddof=1) / b.size)
     return diff, abs(diff) > 2.0 * se
-
-
-def _by_seed(runs: list[dict[str, Artifact]], kind: str, name: str) -> list:
-    return [run[kind].read_json(name) for run in runs]
 
 
 def _setting_score(record: SettingRecord | None, metric: str) -> float | None:
@@ -164,33 +164,40 @@ def seeds_verdict(reports: list[TrajectoryReport], methods: dict[str, Trajectory
     return " ".join(sentences)
 
 
+def _row_key(row: DetectionApRow) -> tuple[str, str, str, str, float]:
+    """What identifies an AP row across seeds: (detections label, scans, step, class, IoU)."""
+    return row.label, row.scans, str(row.step), row.category, row.iou
+
+
+def _ap(row: DetectionApRow | None, metric: str) -> float | None:
+    """``metric`` (``ap_bev`` or ``ap_3d``, percent) of a seed's row (None where the seed has no such row)."""
+    return None if row is None else getattr(row, metric)
+
+
 def detection_section(runs: list[dict[str, Artifact]]) -> list[str]:
     """AP|R40 BEV / 3D over seeds, one row per (detections, scans, step, class, IoU)."""
-    per_seed = _by_seed(runs, "detection", DETECTION_REPORT)
-
-    def key(row: dict) -> tuple:
-        return row["label"], row["scans"], str(row["step"]), row["category"], row["iou"]
-
-    lookup = [{key(r): r for r in seed} for seed in per_seed]
+    per_seed = [detection_ap(run["detection"]) for run in runs]
+    lookup = [{_row_key(r): r for r in seed} for seed in per_seed]
     lines = ["| detections | scans | step | class | IoU | AP BEV | AP 3D |", "|---|---|---|---|---:|---:|---:|"]
     for row in per_seed[0]:
-        k = key(row)
-        bev = cell([seed.get(k, {}).get("ap_bev") for seed in lookup], 1)
-        box3d = cell([seed.get(k, {}).get("ap_3d") for seed in lookup], 1)
+        k = _row_key(row)
+        bev = cell([_ap(seed.get(k), "ap_bev") for seed in lookup], 1)
+        box3d = cell([_ap(seed.get(k), "ap_3d") for seed in lookup], 1)
         lines.append(f"| {k[0]} | {k[1]} | {k[2]} | {k[3]} | {k[4]} | {bev} | {box3d} |")
     return ["## Detection (AP|R40 in percent), mean ± std over seeds", "",
-            "Area and visibility rule as in each seed's `detection_ap.md` (the tracking table's too).", "", *lines, ""]
+            f"Area and visibility rule as in each seed's `{DETECTION_TABLE_FILE}` (the tracking table's too).", "",
+            *lines, ""]
 
 
 def tracking_section(runs: list[dict[str, Artifact]]) -> list[str]:
     """sAMOTA / AMOTA / MOTA over seeds per tracked method and class."""
-    per_seed = _by_seed(runs, "tracking", TRACKING_REPORT)
+    per_seed = [tracking_report(run["tracking"]) for run in runs]
     lines = ["| method | class | sAMOTA | AMOTA | MOTA |", "|---|---|---:|---:|---:|"]
-    for name, classes in per_seed[0]["methods"].items():
+    for name, classes in per_seed[0].methods.items():
         for category in classes:
-            results = [seed["methods"].get(name, {}).get(category, {}) for seed in per_seed]
-            values = [cell([r.get(m) for r in results]) for m in ("samota", "amota")]
-            mota = cell([r.get("clear_mot", {}).get("mota") for r in results])
+            results: list[CategoryTracking | None] = [seed.methods.get(name, {}).get(category) for seed in per_seed]
+            values = [cell([None if r is None else getattr(r, m) for r in results]) for m in ("samota", "amota")]
+            mota = cell([None if r is None else r.clear_mot.mota for r in results])
             lines.append(f"| {name} | {category} | {values[0]} | {values[1]} | {mota} |")
     return ["## Tracking, mean ± std over seeds", "", *lines, ""]
 

@@ -20,10 +20,9 @@ from schemas.meta import ModelMeta, ScanEvaluationMeta
 from schemas.reports import TrajectoryReport
 from stages.core.code_identity import code_identity
 from stages.core.config import StageParams
-from stages.core.reports import trajectory_report
+from stages.core.reports import detection_markdown, tracking_markdown, trajectory_report
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
 from stages.evaluate.table3 import TrajectoryMethod, table3_markdown, verdict
-from stages.evaluate.tracking_report import TABLE_FILE as TRACKING_TABLE
 from stages.evaluate.trajectory_report import PLOT_FILE
 
 STAGE = "evaluate-summary"
@@ -87,14 +86,14 @@ def _detection_section(detection: Artifact | None) -> list[str]:
     """The AP|R40 table of the detection evaluation (nothing without one)."""
     if detection is None:
         return []
-    return ["## Detection (AP|R40, BEV and 3D)", "", detection.read_bytes("detection_ap.md").decode(), ""]
+    return ["## Detection (AP|R40, BEV and 3D)", "", detection_markdown(detection), ""]
 
 
 def _tracking_section(tracking: Artifact | None) -> list[str]:
     """The tracking table of the tracking evaluation (nothing without one)."""
     if tracking is None:
         return []
-    return ["## Tracking (CLEAR-MOT, AB3DMOT metrics)", "", tracking.read_bytes(TRACKING_TABLE).decode(), ""]
+    return ["## Tracking (CLEAR-MOT, AB3DMOT metrics)", "", tracking_markdown(tracking), ""]
 
 
 def curve_file(model: Artifact) -> str:

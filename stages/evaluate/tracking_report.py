@@ -2,9 +2,9 @@
 
 Input: a dataset artifact (its ``boxes`` tables are the ground truth) and one or more track
 artifacts holding whole-sequence tracks (stages.core.tracks: a ``boxes`` table with track ids, each box in its
-frame's sensor frame; the track stage writes it when it tracks detections). Output:
-``tracking_metrics.json`` (CLEAR-MOT and sAMOTA / AMOTA / AMOTP per method and category) and
-``tracking.md`` (the table of the front page).
+frame's sensor frame; the track stage writes it when it tracks detections). Output: a
+schemas.reports.TrackingReport (CLEAR-MOT and sAMOTA / AMOTA / AMOTP per method and category) and its
+markdown table, the table of the front page, written by stages.core.reports.write_tracking_report.
 """
 
 from __future__ import annotations
@@ -15,9 +15,11 @@ import numpy as np
 from pydantic import Field
 
 from schemas.meta import TrackingEvaluationMeta
+from schemas.reports import CategoryTracking, TrackingReport
 from stages.core.code_identity import code_identity
 from stages.core.config import StageParams
 from stages.core.errors import InputError
+from stages.core.reports import write_tracking_report
 from stages.core.sequences import BoxSet, boxes_from_table, empty_boxes
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
 from stages.core.tracks import sequence_tracks
@@ -27,8 +29,6 @@ from stages.evaluate.tracking_metrics import MIN_IOU, NUM_RECALLS, TrackedBoxes,
 from stages.geometry.boxes import iou_3d
 
 STAGE = "evaluate-tracking"
-REPORT_FILE = "tracking_metrics.json"
-TABLE_FILE = "tracking.md"
 
 
 class TrackingEvalParams(StageParams):
@@ -76,24 +76,24 @@ def scored_boxes(truth: TruthSequence, tracks: BoxSet, category: str, params: Tr
             TrackedBoxes.of(tracks.frames, tracks.track_ids, tracks.boxes, tracks.scores))
 
 
-def tracking_table(report: dict) -> str:
+def tracking_table(report: TrackingReport) -> str:
     """Markdown table: method, category, sAMOTA, AMOTA, AMOTP, MOTA, MOTP, IDSW, FP, FN, GT boxes."""
     lines = [
         (
-            f"3D IoU >= {report['min_iou']}; sAMOTA / AMOTA / AMOTP over {report['num_recalls']} recall "
-            f"levels; MOTP = mean 3D IoU of matches; area x {tuple(report['x_range'])}, y {tuple(report['y_range'])} m, "
-            f"true boxes with fewer than {report['min_points']} scan points ignored (the AP table's rule)."
+            f"3D IoU >= {report.min_iou}; sAMOTA / AMOTA / AMOTP over {report.num_recalls} recall "
+            f"levels; MOTP = mean 3D IoU of matches; area x {report.x_range}, y {report.y_range} m, "
+            f"true boxes with fewer than {report.min_points} scan points ignored (the AP table's rule)."
         ),
         "",
         "| method | class | sAMOTA | AMOTA | AMOTP | MOTA | MOTP | IDSW | FP | FN | GT boxes |",
         "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for name, per_class in report["methods"].items():
+    for name, per_class in report.methods.items():
         for category, r in per_class.items():
-            m = r["clear_mot"]
+            m = r.clear_mot
             lines.append(
-                f"| {name} | {category} | {r['samota']:.3f} | {r['amota']:.3f} | {r['amotp']:.3f} | "
-                f"{m['mota']:.3f} | {m['motp']:.3f} | {m['idsw']} | {m['fp']} | {m['fn']} | {m['num_gt']} |"
+                f"| {name} | {category} | {r.samota:.3f} | {r.amota:.3f} | {r.amotp:.3f} | "
+                f"{m.mota:.3f} | {m.motp:.3f} | {m.idsw} | {m.fp} | {m.fn} | {m.num_gt} |"
             )
     return "\n".join(lines)
 
@@ -116,17 +116,16 @@ def run_evaluate_tracking(
         for name, version in tracks.items():
             by_seq = _sequence_tracks(store.get(version))
             methods[name] = {
-                cat: evaluate_tracking(
+                cat: CategoryTracking.model_validate(evaluate_tracking(
                     {seq: scored_boxes(truth[seq], by_seq.get(seq, empty_boxes()), cat, params) for seq in truth},
                     params.min_iou,
                     params.num_recalls,
-                )
+                ))
                 for cat in params.categories
             }
-        report = {"min_iou": params.min_iou, "num_recalls": params.num_recalls, "x_range": list(params.x_range),
-                  "y_range": list(params.y_range), "min_points": params.min_points, "methods": methods}
-        writer.write_json(REPORT_FILE, report)
-        writer.write_bytes(TABLE_FILE, tracking_table(report).encode())
+        report = TrackingReport(min_iou=params.min_iou, num_recalls=params.num_recalls, x_range=params.x_range,
+                                y_range=params.y_range, min_points=params.min_points, methods=methods)
+        write_tracking_report(writer, report, tracking_table(report))
         writer.write_meta(TrackingEvaluationMeta(methods=tracks))
 
     key = json.dumps(sorted(tracks.items()))
