@@ -74,8 +74,9 @@ def comparison(a: Sequence[float], b: Sequence[float]) -> tuple[float, bool]:
     return diff, abs(diff) > 2.0 * se
 
 
-def _setting_score(record: SettingRecord | None, metric: str) -> float | None:
-    """``metric`` (``cd`` or ``emd``) of a seed's record (None where the seed has no such record)."""
+def _score(record: SettingRecord | DetectionApRow | CategoryTracking | None, metric: str) -> float | None:
+    """Field ``metric`` of a seed's record (e.g. ``cd``, ``ap_bev``, ``samota``); None where the seed has no such
+    record."""
     return None if record is None else getattr(record, metric)
 
 
@@ -88,7 +89,7 @@ def table1_section(runs: list[dict[str, Artifact]]) -> list[str]:
     lines = ["| Setting | Metric | " + " | ".join(methods) + " |", "|---|---|" + "---:|" * len(methods)]
     for setting in settings:
         for metric, label in (("cd", "CD (m^2)"), ("emd", "EMD (m)")):
-            cells = [cell([_setting_score(seed.get((setting, m)), metric) for seed in lookup]) for m in methods]
+            cells = [cell([_score(seed.get((setting, m)), metric) for seed in lookup]) for m in methods]
             lines.append(f"| {setting} | {label} | " + " | ".join(cells) + " |")
     oracles = [m for m in methods if m in ORACLE_ORDER]
     note = f" {', '.join(oracles)} use future information (oracles, never ranked)." if oracles else ""
@@ -169,11 +170,6 @@ def _row_key(row: DetectionApRow) -> tuple[str, str, str, str, float]:
     return row.label, row.scans, str(row.step), row.category, row.iou
 
 
-def _ap(row: DetectionApRow | None, metric: str) -> float | None:
-    """``metric`` (``ap_bev`` or ``ap_3d``, percent) of a seed's row (None where the seed has no such row)."""
-    return None if row is None else getattr(row, metric)
-
-
 def detection_section(runs: list[dict[str, Artifact]]) -> list[str]:
     """AP|R40 BEV / 3D over seeds, one row per (detections, scans, step, class, IoU)."""
     per_seed = [detection_ap(run["detection"]) for run in runs]
@@ -181,8 +177,8 @@ def detection_section(runs: list[dict[str, Artifact]]) -> list[str]:
     lines = ["| detections | scans | step | class | IoU | AP BEV | AP 3D |", "|---|---|---|---|---:|---:|---:|"]
     for row in per_seed[0]:
         k = _row_key(row)
-        bev = cell([_ap(seed.get(k), "ap_bev") for seed in lookup], 1)
-        box3d = cell([_ap(seed.get(k), "ap_3d") for seed in lookup], 1)
+        bev = cell([_score(seed.get(k), "ap_bev") for seed in lookup], 1)
+        box3d = cell([_score(seed.get(k), "ap_3d") for seed in lookup], 1)
         lines.append(f"| {k[0]} | {k[1]} | {k[2]} | {k[3]} | {k[4]} | {bev} | {box3d} |")
     return ["## Detection (AP|R40 in percent), mean ± std over seeds", "",
             f"Area and visibility rule as in each seed's `{DETECTION_TABLE_FILE}` (the tracking table's too).", "",
@@ -196,7 +192,7 @@ def tracking_section(runs: list[dict[str, Artifact]]) -> list[str]:
     for name, classes in per_seed[0].methods.items():
         for category in classes:
             results: list[CategoryTracking | None] = [seed.methods.get(name, {}).get(category) for seed in per_seed]
-            values = [cell([None if r is None else getattr(r, m) for r in results]) for m in ("samota", "amota")]
+            values = [cell([_score(r, m) for r in results]) for m in ("samota", "amota")]
             mota = cell([None if r is None else r.clear_mot.mota for r in results])
             lines.append(f"| {name} | {category} | {values[0]} | {values[1]} | {mota} |")
     return ["## Tracking, mean ± std over seeds", "", *lines, ""]
