@@ -1,5 +1,6 @@
-"""Which base should the `bench` ego-residual SPFNet start from? `warp` against `warp-fill`, chosen on
-validation drives (never the test drives), by CD and EMD, untrained and after a short training.
+"""Which base should the `bench` ego-residual SPFNet start from? `warp`, `warp-fill` and `warp-fill-ground`, each
+with point-to-point ICP or (suffix `@plane`) point-to-plane ICP for the ego motion, chosen on validation drives
+(never the test drives), by CD and EMD, untrained and after a short training (`--steps 0`: untrained only).
 
 Data: `bench-world` drives `--first`..`--first + --drives - 1` (seed 0; `bench`'s test drives are 1-4, so the
 default 5.. are drives of its training pool), ingested with `tiny-32x512`; SPFNet's own split holds 20% of
@@ -11,7 +12,7 @@ and after: the trainer's validation CD (mean form, m^2) beside Identity's, and E
 future scans. Baseline in the same run: the plain `warp` base, the current default of ModelConfig.
 
     python benchmarks/ego_base.py [--drives 8] [--first 5] [--steps 120] [--emd-points 1024] [--lr 1e-3]
-                                  [--bases warp,warp-fill] [--store DIR]
+                                  [--bases warp,warp-fill,warp-fill-ground@plane] [--store DIR]
 
 Writes benchmarks/results/ego_base_lr<lr>.json (and prints it).
 """
@@ -57,9 +58,12 @@ def make_dataset(store: ArtifactStore, first: int, drives: int) -> str:
 
 
 def training_run(store: ArtifactStore, dataset: str, base: str, lr: float) -> TrainingRun:
-    """A TrainingRun of `bench-ego-residual` starting from base `base`, at a constant learning rate `lr`."""
+    """A TrainingRun of `bench-ego-residual` starting from base `base` (`NAME` or `NAME@plane`: point-to-plane ego
+    ICP), at a constant learning rate `lr`."""
     params = get_preset("bench-ego-residual", epochs=10_000, lr=lr)
-    params = params.model_copy(update={"model": params.model.model_copy(update={"ego_base": base})})
+    name, _, objective = base.partition("@")
+    icp = params.model.ego_icp.model_copy(update={"objective": "point-to-plane"} if objective == "plane" else {})
+    params = params.model_copy(update={"model": params.model.model_copy(update={"ego_base": name, "ego_icp": icp})})
     return TrainingRun(store, dataset, params, tempfile.mkdtemp(prefix="ego-base-"),
                        ProcessContext(0, 1, 0, torch.device("cpu")))
 
@@ -118,6 +122,10 @@ def main() -> None:
     started = time.perf_counter()
     dataset = make_dataset(store, args.first, args.drives)
     bases = args.bases.split(",")
+    for base in bases:
+        name, _, objective = base.partition("@")
+        if name not in ("warp", "warp-fill", "warp-fill-ground") or objective not in ("", "plane"):
+            parser.error(f"--bases: {base!r} is not warp, warp-fill or warp-fill-ground, optionally with @plane")
     result: dict = {"drives": list(range(args.first, args.first + args.drives)), "steps": args.steps, "lr": args.lr,
                     "emd_points": args.emd_points, "threads": args.threads, "bases": {}}
     for base in bases:
@@ -125,7 +133,7 @@ def main() -> None:
         untrained = scores(run, args.emd_points, identity_emd=base == bases[0])
         print(f"{base} untrained: {untrained}", flush=True)
         wall = train(run, args.steps)
-        trained = scores(run, args.emd_points)
+        trained = scores(run, args.emd_points) if args.steps else untrained
         print(f"{base} after {args.steps} steps ({wall:.0f} s): {trained}", flush=True)
         result["bases"][base] = {"untrained": untrained, "trained": trained, "train_wall_s": wall,
                                  "val_windows": len(run.val_set), "train_windows": len(run.train_set)}

@@ -57,7 +57,8 @@ TEST_DRIVES = 4
 """`bench`'s test drives are drives 1..TEST_DRIVES: never scored here."""
 REAL = ("real", "real-rangemap")
 """The real future scan, raw and through the range map (not forecasts: the ceilings)."""
-METHODS = (*REAL, "identity", "align-icp", "align-icp-fill", "sceneflow", "true-ego")
+METHODS = (*REAL, "identity", "gt-ego", "align-icp", "align-icp-plane", "align-icp-fill", "align-icp-plane-fill",
+           "align-icp-plane-ground", "sceneflow", "true-ego")
 
 
 def range_map_cloud(cloud: np.ndarray, spec: RangeMapSpec, rings: np.ndarray | None) -> np.ndarray:

@@ -101,3 +101,24 @@ def test_align_icp_fill_keeps_every_align_icp_pixel_and_fills_from_the_last_scan
     assert added.sum() > 0.02 * kept.sum()
     assert last["mask"][added].all() and np.array_equal(filled["range"][added], last["range"][added])
     assert np.array_equal(filled["mask"], kept | last["mask"])
+
+
+def test_the_ground_fill_takes_only_the_last_scans_ground_pixels(toy) -> None:
+    store, dataset, _ = toy
+    maps = {}
+    for method in ("identity", "align-icp-plane", "align-icp-plane-fill", "align-icp-plane-ground"):
+        artifact = run_baseline(store, params(method), dataset.version)
+        maps[method] = forecasts_arrays(artifact.read_table(shard_names(artifact.files)[0]))
+    plain, every, ground, last = (maps[m] for m in ("align-icp-plane", "align-icp-plane-fill", "align-icp-plane-ground",
+                                                    "identity"))
+    kept = plain["mask"]
+    assert np.array_equal(ground["range"][kept], plain["range"][kept])
+    added = ground["mask"] & ~kept
+    assert added.sum() > 0.02 * kept.sum() and np.array_equal(ground["range"][added], last["range"][added])
+    # the toy's ground lies 1.7 m under the sensor. A fill is a point within 25 cm of the fitted plane (RANSAC,
+    # itself within a few cm), seen through its pixel centre, which is off the point by up to half a row's elevation
+    points = np.concatenate([unproject(last["range"][i], added[i], SPEC) for i in range(len(added))])
+    slack = 0.35 + np.linalg.norm(points, axis=1) * np.tan(np.deg2rad(SPEC.elev_bin_deg / 2))
+    assert (np.abs(points[:, 2] + 1.7) < slack).all()
+    # the full fill copies the parked cars and buildings of the last scan as well
+    assert (every["mask"] & ~kept).sum() > 1.2 * added.sum()

@@ -85,6 +85,21 @@ def test_fill_takes_the_last_scans_pixel_where_the_warp_left_one_empty() -> None
     assert valid[0, 20, 300] and ranges[0, 20, 300] == pytest.approx(12.0, rel=1e-6)
 
 
+def test_ground_fill_takes_only_the_last_scans_ground_pixels(drive) -> None:
+    scans, _ = drive
+    last = scans[0].astype(np.float64)  # ground 1.7 m below the sensor, house fronts, poles
+    up = np.eye(4)
+    up[:3, 3] = (0.0, 0.0, -40.0)  # every warped point falls below the lowest ring: every pixel is a fill
+    ranges, valid = warped_range_maps(last, np.stack([up] * 2), 1, SPEC, fill="ground")
+    _, every_valid = warped_range_maps(last, np.stack([up] * 2), 1, SPEC, fill="all")
+    low, lowest, above = (project(last[sel].astype(np.float32), SPEC)[1]
+                          for sel in (last[:, 2] < -1.7 + 0.3, last[:, 2] < -1.7 + 0.1, last[:, 2] > -1.7 + 0.3))
+    assert not (valid[0] & ~low).any()  # nothing 30 cm above the ground fills (the plane is fit within 25 cm)
+    assert not (lowest & ~valid[0]).any()  # every pixel of a point within 10 cm of the ground does
+    assert (every_valid[0] & above & ~low).sum() > 1000  # the full fill copies the houses and poles
+    assert (ranges[0][valid[0]] > 0).all()
+
+
 def _world() -> np.ndarray:
     """A static street of randomly sampled surfaces (no grid to alias ICP): ground, two house rows with
     gaps, an end wall and poles, (P, 3) metres in the world frame."""

@@ -9,7 +9,8 @@ import typer
 from flows.commands import given, stage_option
 from stages.core.config import DEFAULT_STORE
 
-BASELINES = ("identity", "gt-ego", "align-icp", "est-ego", "sceneflow", "align-icp-fill", "true-ego")
+BASELINES = ("identity", "gt-ego", "align-icp", "est-ego", "sceneflow", "align-icp-plane", "align-icp-fill",
+             "align-icp-plane-fill", "align-icp-plane-ground", "true-ego")
 """The baseline names (stages.baselines.methods.METHODS, true-ego being the oracle; checked by a test; listed here so that
 ``spf2 --help`` does not import the baselines)."""
 

@@ -15,8 +15,8 @@ import numpy as np
 from stages.geometry.ego_warp import transform_points
 from stages.geometry.registration import (
     RegistrationConfig,
+    register,
     register_point_to_plane,
-    register_point_to_point,
     target_with_normals,
 )
 
@@ -40,7 +40,7 @@ def pairwise_motions(scans: list[np.ndarray], config: IcpConfig) -> np.ndarray:
     motions = []
     guess = np.eye(4)
     for earlier, later in itertools.pairwise(scans):
-        guess = register_point_to_point(earlier, later, config, guess)
+        guess = register(earlier, later, config, guess)
         motions.append(guess)
     return np.stack(motions)
 

@@ -13,10 +13,16 @@ the sensor frame of its future frame (predicted where the method estimates the e
 - SceneFlow: per-cluster (or per-point) flow between the last two scans after ICP (or ground-truth)
   ego compensation, extrapolated point by point (:mod:`stages.baselines.scene_flow`).
 
-Align-ICP+fill (not in the paper) is a range-map method: the Align-ICP forecast whose empty pixels take the
-last scan's (`stages.geometry.ego_warp.filled_from_last`), the untrained start of the `ego-residual` SPFNet
-with ``ego_base = "warp-fill"``; the forecast stage builds it (`RANGE_MAP_METHODS`), so a learned model's
-gain over its own start is a row of Table 1.
+Not in the paper:
+
+- Align-ICP (plane): Align-ICP with point-to-plane ICP. The paper's ICP is point-to-point (Besl & McKay), which
+  spinning-LiDAR ground rings pull toward zero translation (`stages.geometry.registration`).
+- Range-map methods (`RANGE_MAP_METHODS`), which the forecast stage builds: a forecaster's clouds projected, each
+  step's empty pixels then filled from the last scan's range map: Align-ICP+fill (every pixel of it,
+  `stages.geometry.ego_warp.filled_from_last`; the untrained start of the `ego-residual` SPFNet with
+  ``ego_base = "warp-fill"``), Align-ICP (plane)+fill, and Align-ICP (plane)+ground fill (only its ground
+  pixels, so no car is copied where it was; the start with ``ego_base = "warp-fill-ground"`` and a
+  point-to-plane ``ego_icp``). A learned model's gain over its own start is then a row of Table 1.
 
 One oracle is not in the paper and is never a headline: True-Ego warps the last scan by the TRUE future
 ego motion of the future poses (perfect ego compensation of a world frozen at t0). It bounds what ego
@@ -27,7 +33,7 @@ the future poses; their labels say "oracle" (`ORACLE_LABELS`).
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict
@@ -36,9 +42,11 @@ from stages.baselines.icp import IcpConfig, pairwise_motions, scan_odometry
 from stages.baselines.motion import relative_motions, rigid_log_mean
 from stages.baselines.scene_flow import SceneFlowConfig, extrapolate_flow
 from stages.core.errors import InputError
-from stages.geometry.ego_warp import average_motion, motion_powers, transform_points
+from stages.geometry.ego_warp import Fill, average_motion, motion_powers, transform_points
+from stages.geometry.ground import GroundConfig
 
-Method = Literal["identity", "gt-ego", "align-icp", "est-ego", "sceneflow", "align-icp-fill", "true-ego"]
+Method = Literal["identity", "gt-ego", "align-icp", "est-ego", "sceneflow", "align-icp-plane", "align-icp-fill",
+                 "align-icp-plane-fill", "align-icp-plane-ground", "true-ego"]
 
 LABELS: dict[str, str] = {
     "identity": "Identity",
@@ -46,7 +54,10 @@ LABELS: dict[str, str] = {
     "align-icp": "Align-ICP",
     "est-ego": "Est-Ego",
     "sceneflow": "SceneFlow",
+    "align-icp-plane": "Align-ICP (plane)",
     "align-icp-fill": "Align-ICP+fill",
+    "align-icp-plane-fill": "Align-ICP (plane)+fill",
+    "align-icp-plane-ground": "Align-ICP (plane)+ground fill",
     "true-ego": "True-Ego (oracle)",
 }
 ORACLE_LABELS: tuple[str, ...] = ("True-Ego (oracle)",)
@@ -62,6 +73,8 @@ class MethodConfig(BaseModel):
     scene_flow: SceneFlowConfig = SceneFlowConfig()
     sceneflow_ego: Literal["icp", "gt"] = "icp"
     """SceneFlow's ego compensation: ICP between the last two scans, or the ground-truth poses."""
+    ground: GroundConfig = GroundConfig()
+    """The ground fill (Align-ICP (plane)+ground fill): which of the last scan's pixels are ground."""
 
 
 Forecaster = Callable[[list[np.ndarray], np.ndarray, int, MethodConfig], list[np.ndarray]]
@@ -88,6 +101,13 @@ def align_icp(scans: list[np.ndarray], poses: np.ndarray, steps: int, config: Me
     return warp(scans[-1], average_motion(pairwise_motions(scans, config.icp)), steps)
 
 
+def align_icp_plane(scans: list[np.ndarray], poses: np.ndarray, steps: int, config: MethodConfig
+                    ) -> list[np.ndarray]:
+    """Align-ICP (plane): Align-ICP with point-to-plane ICP between adjacent past scans."""
+    plane = config.icp.model_copy(update={"objective": "point-to-plane"})
+    return warp(scans[-1], average_motion(pairwise_motions(scans, plane)), steps)
+
+
 def est_ego(scans: list[np.ndarray], poses: np.ndarray, steps: int, config: MethodConfig) -> list[np.ndarray]:
     """Est-Ego: constant velocity of the scan-to-map ICP odometry over all past scans."""
     odometry = scan_odometry(scans, config.icp)
@@ -112,6 +132,7 @@ FORECASTERS: dict[str, Forecaster] = {
     "align-icp": align_icp,
     "est-ego": est_ego,
     "sceneflow": scene_flow,
+    "align-icp-plane": align_icp_plane,
 }
 
 
@@ -124,9 +145,20 @@ def true_ego(scans: list[np.ndarray], poses: np.ndarray, future_poses: np.ndarra
 
 
 ORACLES: dict[str, Oracle] = {"true-ego": true_ego}
-RANGE_MAP_METHODS: dict[str, str] = {"align-icp-fill": "align-icp"}
-"""Baselines made on the range map (by the forecast stage): the forecaster whose clouds they project, each
-step's empty pixels then filled from the last scan's own range map."""
+class RangeMapMethod(NamedTuple):
+    """A baseline made on the range map: ``forecaster``'s clouds projected, each step's empty pixels then filled
+    from the last scan's range map (``fill`` "all": every pixel of it; "ground": its ground pixels)."""
+
+    forecaster: str
+    fill: Fill
+
+
+RANGE_MAP_METHODS: dict[str, RangeMapMethod] = {
+    "align-icp-fill": RangeMapMethod("align-icp", "all"),
+    "align-icp-plane-fill": RangeMapMethod("align-icp-plane", "all"),
+    "align-icp-plane-ground": RangeMapMethod("align-icp-plane", "ground"),
+}
+"""Baselines made on the range map by the forecast stage (`stages.baselines.stage.window_maps`)."""
 METHODS: tuple[str, ...] = (*FORECASTERS, *RANGE_MAP_METHODS, *ORACLES)
 """Every baseline name: the paper's five forecasters, the range-map ones, then the oracles."""
 

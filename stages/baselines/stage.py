@@ -28,7 +28,7 @@ from stages.core.shards import (
     write_shard_tables,
 )
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
-from stages.geometry.ego_warp import filled_from_last
+from stages.geometry.ego_warp import fill_source, filled_from_last
 from stages.geometry.rangemap import project, ring_indices
 
 
@@ -36,8 +36,8 @@ class BaselineParams(DaskParams):
     """Parameters of one baseline run."""
 
     method: Method
-    """identity, gt-ego, align-icp, est-ego, sceneflow, align-icp-fill (on the range map) or the oracle true-ego
-    (it reads the future poses)."""
+    """identity, gt-ego, align-icp, est-ego, sceneflow, align-icp-plane, the range-map ones (align-icp-fill,
+    align-icp-plane-fill, align-icp-plane-ground) or the oracle true-ego (it reads the future poses)."""
     past: int = Field(10, ge=1)
     """M, past frames observed."""
     future: int = Field(10, ge=1)
@@ -69,16 +69,17 @@ def window_maps(
 
     past_scans: M clouds (K_i, 3) metres; past_poses (M, 4, 4) and future_poses (N, 4, 4) sensor->world (the
     oracles read the future ones). A range-map method (`RANGE_MAP_METHODS`) projects its forecaster's clouds
-    and fills each step's empty pixels from the last scan's own range map.
+    and fills each step's empty pixels from the last scan's own range map (all of it, or its ground pixels).
     """
-    forecaster = RANGE_MAP_METHODS.get(method, method)
+    on_map = RANGE_MAP_METHODS.get(method)
+    forecaster = method if on_map is None else on_map.forecaster
     clouds = forecast_scans(forecaster, past_scans, past_poses, len(future_poses), config, future_poses=future_poses)
     rings = _rings(past_scans[-1], spec)
     maps = [project(np.asarray(cloud, dtype=np.float32), spec, rings) for cloud in clouds]
     range_maps, valid = np.stack([m[0] for m in maps]), np.stack([m[1] for m in maps])
-    if method in RANGE_MAP_METHODS:
-        return filled_from_last(range_maps, valid, *project(np.asarray(past_scans[-1], np.float32), spec, rings))
-    return range_maps, valid
+    if on_map is None:
+        return range_maps, valid
+    return filled_from_last(range_maps, valid, *fill_source(past_scans[-1], spec, rings, on_map.fill, config.ground))
 
 
 def forecast_shard(store: ArtifactStore, params: BaselineParams, spec: RangeMapSpec, shard: Shard) -> pa.Table:

@@ -31,6 +31,8 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from stages.detect.base import ScanDetections
+from stages.geometry.ground import ground_plane as fit_ground_plane
+from stages.geometry.ground import height_above
 
 _DEG = np.pi / 180.0
 
@@ -104,27 +106,8 @@ class ClusteringConfig(BaseModel):
 
 
 def ground_plane(points: np.ndarray, config: ClusteringConfig) -> np.ndarray:
-    """RANSAC ground plane of points (P, 3) -> (a, b, c, d) with a x + b y + c z + d = 0, c > 0, unit normal.
-
-    Falls back to the horizontal plane through the lowest points when too few candidates exist.
-    """
-    candidates = points[points[:, 2] < -config.ground_below]
-    if len(candidates) < 10:
-        low = np.percentile(points[:, 2], 5) if len(points) else 0.0
-        return np.array([0.0, 0.0, 1.0, -low])
-    from stages.geometry.open3d_runtime import o3d
-
-    o3d.utility.random.seed(config.seed)
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(candidates.astype(np.float64)))
-    plane, _ = cloud.segment_plane(config.ground_distance, 3, config.ground_iterations)
-    plane = np.asarray(plane, dtype=np.float64)
-    plane /= np.linalg.norm(plane[:3])
-    return plane if plane[2] > 0 else -plane
-
-
-def height_above(points: np.ndarray, plane: np.ndarray) -> np.ndarray:
-    """Signed distance (P,) of points (P, 3) above the plane (a, b, c, d), metres."""
-    return points[:, :3] @ plane[:3] + plane[3]
+    """RANSAC ground plane of points (P, 3) -> (a, b, c, d), unit normal, c > 0 (`stages.geometry.ground`)."""
+    return fit_ground_plane(points, config.ground_below, config.ground_distance, config.ground_iterations, config.seed)
 
 
 def cluster_labels(points: np.ndarray, config: ClusteringConfig) -> np.ndarray:

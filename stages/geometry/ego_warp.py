@@ -6,8 +6,8 @@ origin t0, the constant-velocity estimate is the average of the motions between 
 (chordal mean rotation, mean translation), and the origin scan moved by ``D^k`` is the prediction of
 future step k in the (predicted) sensor frame of frame t0 + k, projected with the dataset's spec.
 
-`adjacent_motions` registers every adjacent pair of a sequence once (point-to-point ICP, each
-started from the previous pair's estimate), so a consumer caches one (F-1, 4, 4) array per sequence
+`adjacent_motions` registers every adjacent pair of a sequence once (ICP with the config's objective,
+each started from the previous pair's estimate), so a consumer caches one (F-1, 4, 4) array per sequence
 and never runs ICP per window. Motion i is a function of scans 0..i+1 only (its initial guess comes
 from the pairs before it), so a window's warp reads no frame after its origin. Run on exactly a
 window's past scans, it gives the motions of ``stages.baselines.icp.pairwise_motions``, and
@@ -18,12 +18,14 @@ window's past scans, it gives the motions of ``stages.baselines.icp.pairwise_mot
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Literal
 
 import numpy as np
 
 from schemas.rangemap_spec import RangeMapSpec
+from stages.geometry.ground import GroundConfig, ground_mask
 from stages.geometry.rangemap import project, ring_indices
-from stages.geometry.registration import RegistrationConfig, register_point_to_point
+from stages.geometry.registration import RegistrationConfig, register
 
 
 def adjacent_motions(
@@ -45,7 +47,7 @@ def adjacent_motions(
         if not ok:
             guess = np.eye(4)
             continue
-        guess = register_point_to_point(earlier, later, config, guess)
+        guess = register(earlier, later, config, guess)
         motions[i] = guess
     return motions
 
@@ -91,16 +93,36 @@ def filled_from_last(
     return filled, valid | last_valid[None]
 
 
+Fill = Literal["none", "all", "ground"]
+"""Which of the last scan's pixels fill a warp's empty ones: none, all, or only those of ground points (a moved
+car's old pixels then stay empty instead of holding a copy of the car where it was)."""
+
+
+def fill_source(last_scan: np.ndarray, spec: RangeMapSpec, rings: np.ndarray | None, fill: Fill,
+                ground: GroundConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Range (H, W) float32 metres and validity (H, W) of the last scan's pixels that may fill (`fill` "all" or
+    "ground"): its own range map, or that of its ground points only (`stages.geometry.ground.ground_mask`).
+
+    rings: (K,) ring of each point of ``last_scan`` (K, 3) for ring-mode specs, else None."""
+    points = np.asarray(last_scan, dtype=np.float32)
+    if fill == "ground":
+        keep = ground_mask(points, ground)
+        points, rings = points[keep], None if rings is None else rings[keep]
+    return project(points, spec, rings)
+
+
 def warped_range_maps(
-    last_scan: np.ndarray, past_motions: np.ndarray, steps: int, spec: RangeMapSpec, fill: bool = False
+    last_scan: np.ndarray, past_motions: np.ndarray, steps: int, spec: RangeMapSpec, fill: Fill = "none",
+    ground: GroundConfig | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The last past scan warped by the constant-velocity estimate of `past_motions`, as range maps.
 
     last_scan (K, 3) metres in the origin's sensor frame (K >= 1); past_motions (M-1, 4, 4) between
     adjacent past scans (M >= 2). Step k's cloud is ``average_motion(past_motions)^k`` applied to the
     scan, in float32, projected with `spec` (ring mode: each point keeps the ring of its source point,
-    recovered from the last scan's order). With ``fill``, each step's empty pixels take the last scan's
-    own range map (`filled_from_last`). Returns range (steps, H, W) float32 metres (0 = empty) and
+    recovered from the last scan's order). With ``fill`` "all", each step's empty pixels take the last scan's
+    own range map (`filled_from_last`); with "ground", only its ground pixels (`fill_source`, the plane fit of
+    ``ground``, default `GroundConfig()`). Returns range (steps, H, W) float32 metres (0 = empty) and
     validity (steps, H, W) bool.
     """
     if len(past_motions) == 0 or not np.isfinite(past_motions).all():
@@ -111,6 +133,6 @@ def warped_range_maps(
         for power in motion_powers(average_motion(past_motions), steps)
     ]
     range_maps, valid = np.stack([m[0] for m in maps]), np.stack([m[1] for m in maps])
-    if not fill:
+    if fill == "none":
         return range_maps, valid
-    return filled_from_last(range_maps, valid, *project(np.asarray(last_scan, dtype=np.float32), spec, rings))
+    return filled_from_last(range_maps, valid, *fill_source(last_scan, spec, rings, fill, ground or GroundConfig()))

@@ -6,7 +6,7 @@ A registration returns the rigid 4x4 transform that maps source points onto the 
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict
@@ -28,6 +28,11 @@ class RegistrationConfig(BaseModel):
     """ICP iterations per registration."""
     normal_radius: float = 1.0
     """Radius (m) of the neighbourhood for target normals (point-to-plane)."""
+    objective: Literal["point-to-point", "point-to-plane"] = "point-to-point"
+    """What `register` minimises: squared point distances (Besl & McKay, the paper's ICP) or squared distances
+    to the target's tangent planes. On sparse spinning-LiDAR scans the point-to-point objective is pulled toward
+    zero translation: the ground rings lie at the same radii around the sensor in every scan, so they match
+    themselves (README: point-to-point underestimates the ego translation by about a fifth on `bench-world`)."""
 
 
 def to_cloud(points: np.ndarray, voxel: float) -> o3d.geometry.PointCloud:
@@ -79,3 +84,12 @@ def register_point_to_plane(
         o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=config.iterations),
     )
     return np.asarray(result.transformation)
+
+
+def register(source: np.ndarray, target: np.ndarray, config: RegistrationConfig, init: np.ndarray | None = None
+             ) -> np.ndarray:
+    """ICP of source (K,3) onto target (L,3) with ``config.objective`` -> transform (4,4) taking source onto target."""
+    if config.objective == "point-to-plane":
+        return register_point_to_plane(source, target_with_normals(target, config), config,
+                                       np.eye(4) if init is None else init)
+    return register_point_to_point(source, target, config, init)

@@ -12,6 +12,7 @@ from typing import Literal
 from pydantic import Field, model_validator
 
 from stages.core.config import StageParams
+from stages.geometry.ground import GroundConfig
 from stages.geometry.registration import RegistrationConfig
 
 
@@ -41,14 +42,18 @@ class ModelConfig(StageParams):
     constant-velocity ICP ego motion of the past scans (the Align-ICP forecast, `stages.spfnet.ego`),
     with that base range map and validity also fed to a full-resolution refining head; it starts from
     the Align-ICP forecast (our addition)."""
-    ego_base: Literal["warp", "warp-fill"] = "warp"
+    ego_base: Literal["warp", "warp-fill", "warp-fill-ground"] = "warp"
     """ego-residual: the base maps. `warp`: the last past scan warped by the past ICP ego motion (the
     Align-ICP forecast); `warp-fill`: the same with every pixel the warp leaves empty taken from the last
-    scan's own range map where it has one (the Align-ICP+fill forecast, `stages.geometry.ego_warp`)."""
+    scan's own range map where it has one (the Align-ICP+fill forecast, `stages.geometry.ego_warp`);
+    `warp-fill-ground`: only the last scan's ground pixels fill (`ego_ground`), so no car is copied where it was."""
+    ego_ground: GroundConfig = GroundConfig()
+    """ego-residual with `warp-fill-ground`: the ground plane fit that says which of the last scan's pixels fill."""
     refine_channels: int = Field(8, ge=1)
     """ego-residual: channels of the decoders' last deconv and of the refining head that sees the base maps."""
     ego_icp: RegistrationConfig = RegistrationConfig()
-    """ego-residual: point-to-point ICP between adjacent past scans (Align-ICP's settings)."""
+    """ego-residual: ICP between adjacent past scans. The default is Align-ICP's (point-to-point, the paper's
+    ICP); `objective="point-to-plane"` removes the pull of the ground rings toward zero translation."""
     point_local: tuple[int, ...] = (8, 16, 32, 64, 128)
     """Point encoder: shared per-point MLP widths after the 3-d input (3-8-16-32-64-128)."""
     point_global: tuple[int, ...] = (256, 512, 1024)

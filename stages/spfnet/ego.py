@@ -11,16 +11,20 @@ training or forecast batch only warps and projects (B x N projections of one sca
 from __future__ import annotations
 
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from schemas.rangemap_spec import RangeMapSpec
 from stages.core.windows import Window, contiguous_steps
-from stages.geometry.ego_warp import adjacent_motions, warped_range_maps
+from stages.geometry.ego_warp import Fill, adjacent_motions, warped_range_maps
+from stages.geometry.ground import GroundConfig
 from stages.geometry.registration import RegistrationConfig
 from stages.spfnet.config import ModelConfig, WindowConfig
 from stages.spfnet.data import FrameSource
+
+BASE_FILL: dict[str, Fill] = {"warp": "none", "warp-fill": "all", "warp-fill-ground": "ground"}
+"""Which pixels of the last scan fill the warp's empty ones, per `ModelConfig.ego_base`."""
 
 
 def estimate_motions(source: FrameSource, config: RegistrationConfig, max_gap_factor: float) -> np.ndarray:
@@ -43,7 +47,10 @@ class EgoBases:
     future: int
     motions: dict[str, np.ndarray]
     base: str = "warp"
-    """ModelConfig.ego_base: `warp`, or `warp-fill` (the warp's empty pixels from the last scan's range map)."""
+    """ModelConfig.ego_base: `warp`, `warp-fill` (the warp's empty pixels from the last scan's range map) or
+    `warp-fill-ground` (from its ground pixels only)."""
+    ground: GroundConfig = field(default_factory=GroundConfig)
+    """ModelConfig.ego_ground: which of the last scan's pixels are ground (`warp-fill-ground`)."""
 
     @classmethod
     def estimate(
@@ -51,7 +58,7 @@ class EgoBases:
     ) -> EgoBases:
         """Register every adjacent pair of every sequence once (the only ICP the model ever runs)."""
         motions = {s.name: estimate_motions(s, model.ego_icp, window.max_gap_factor) for s in sequences}
-        return cls(spec, window.future, motions, model.ego_base)
+        return cls(spec, window.future, motions, model.ego_base, model.ego_ground)
 
     def window_base(self, source: FrameSource, window: Window) -> tuple[np.ndarray, np.ndarray]:
         """Base range (N, H, W) float32 metres and validity (N, H, W) bool of one window.
@@ -61,4 +68,4 @@ class EgoBases:
         past = window.past_rows
         motions = self.motions[source.name][past[0] : past[-1]]
         return warped_range_maps(source.points(window.origin_row), motions, self.future, self.spec,
-                                 fill=self.base == "warp-fill")
+                                 fill=BASE_FILL[self.base], ground=self.ground)

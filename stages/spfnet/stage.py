@@ -115,7 +115,8 @@ def shard_ego(store: ArtifactStore, trained: TrainedModel, shard: Shard, arrays:
     if not np.array_equal(frames[start : start + len(arrays.frames)], arrays.frames):
         raise RuntimeError(f"shard {shard.index}: its frames are not a run of the sequence's frames")
     sliced = motions[start : start + len(arrays.frames) - 1]
-    return EgoBases(trained.spec, trained.params.window.future, {arrays.name: sliced}, trained.params.model.ego_base)
+    model = trained.params.model
+    return EgoBases(trained.spec, trained.params.window.future, {arrays.name: sliced}, model.ego_base, model.ego_ground)
 
 
 def _tensor(array: np.ndarray | None, device: str) -> torch.Tensor | None:
