@@ -29,6 +29,7 @@ def register(app: typer.Typer) -> None:
         """Score forecasts against their datasets; the last line printed is the report artifact version."""
         if truth not in (None, "points", "rangemap"):
             raise typer.BadParameter(f"--truth must be points or rangemap, got {truth!r}")
+        from stages.core.reports import scan_table_markdown
         from stages.core.store import ArtifactStore
         from stages.evaluate.scan_report import ScanEvalParams, run_evaluate_scans
 
@@ -38,7 +39,7 @@ def register(app: typer.Typer) -> None:
             dask_address=dask_address, workers=workers, processes=processes, out_dir=out,
         ))
         artifact = run_evaluate_scans(ArtifactStore(store), params, versions)
-        typer.echo(artifact.read_bytes("table1.md").decode())
+        typer.echo(scan_table_markdown(artifact))
         if out:
             typer.echo(f"report written to {out}")
         typer.echo(artifact.version)

@@ -2,7 +2,8 @@
 one reader per report kind.
 
 - The scan evaluation (stage ``evaluate-scans``) writes its Table-1 cells as ``settings.json``: a list of
-  `SettingRecord`, in Table-1 order (`settings_json`); `scan_settings` reads them back.
+  `SettingRecord`, in Table-1 order (`settings_json`); `scan_settings` reads them back. Its Table 1 as
+  markdown is ``table1.md`` (`SCAN_TABLE_FILE`); `scan_table_markdown` reads it.
 - The trajectory evaluation (stage ``evaluate-trajectories``) writes a `TrajectoryReport` as
   ``trajectory_metrics.json`` (`write_trajectory_report`); `trajectory_report` reads it back.
 - The detection evaluation (stage ``evaluate-detections``) writes its AP rows, a list of `DetectionApRow`, as
@@ -29,6 +30,7 @@ from stages.core.errors import ArtifactError, InputError
 from stages.core.store import Artifact, ArtifactWriter
 
 SETTINGS_FILE = "settings.json"
+SCAN_TABLE_FILE = "table1.md"
 TRAJECTORY_REPORT_FILE = "trajectory_metrics.json"
 DETECTION_AP_FILE = "detection_ap.json"
 DETECTION_TABLE_FILE = "detection_ap.md"
@@ -89,6 +91,12 @@ def _read(artifact: Artifact, name: str, kind: str, adapter: TypeAdapter[T]) -> 
 def scan_settings(artifact: Artifact) -> list[SettingRecord]:
     """The Table-1 cells of a scan evaluation: one record per (setting, method), in the order written."""
     return _read(artifact, SETTINGS_FILE, "scan evaluation", _SETTINGS)
+
+
+def scan_table_markdown(artifact: Artifact) -> str:
+    """Table 1 of a scan evaluation (markdown, as the front page shows it)."""
+    _require(artifact, SCAN_TABLE_FILE, "scan evaluation")
+    return artifact.read_bytes(SCAN_TABLE_FILE).decode()
 
 
 def trajectory_report(artifact: Artifact) -> TrajectoryReport:

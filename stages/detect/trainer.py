@@ -9,8 +9,6 @@ takes part in the final validation and rank 0 writes model.pt, curve.csv and met
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 import logging
 import os
@@ -23,6 +21,7 @@ from torch import nn
 from stages.core.errors import InputError
 from stages.core.store import ArtifactStore
 from stages.core.training.checkpoint import save_atomic
+from stages.core.training.curves import CURVE_FILE, curve_csv
 from stages.core.training.distributed import ProcessContext, all_reduce_sum, init_process
 from stages.core.training.run import ResumableRun, amp_dtype, autocast, lr_factor, wrap_for_processes
 from stages.core.training.sampler import EpochSampler
@@ -45,7 +44,7 @@ from stages.detect.network import PillarDetectorNet
 log = logging.getLogger(__name__)
 
 RESULT_DIR = "result"
-RESULT_FILES = (MODEL_FILE, "curve.csv", "metrics.json")
+RESULT_FILES = (MODEL_FILE, CURVE_FILE, "metrics.json")
 CURVE_FIELDS = ("epoch", "global_step", "lr", "train_loss", "train_heatmap", "train_regression",
                 "val_loss", "val_heatmap", "val_regression")
 
@@ -188,8 +187,8 @@ class DetectorRun(ResumableRun):
             return
         os.makedirs(folder, exist_ok=True)
         save_atomic(model_payload(self.core, self.params), os.path.join(folder, MODEL_FILE))
-        with open(os.path.join(folder, "curve.csv"), "wb") as f:
-            f.write(curve_csv(self.curve))
+        with open(os.path.join(folder, CURVE_FILE), "wb") as f:
+            f.write(curve_csv(self.curve, CURVE_FIELDS))
         metrics |= {
             "train_scans": len(self.train_set), "val_scans": len(self.val_set),
             "train_sequences": sorted({s.sequence for s in self.train_set.scans}),
@@ -199,15 +198,6 @@ class DetectorRun(ResumableRun):
         with open(os.path.join(folder, "metrics.json.tmp"), "w") as f:
             json.dump(metrics, f, indent=2)
         os.replace(os.path.join(folder, "metrics.json.tmp"), os.path.join(folder, "metrics.json"))
-
-
-def curve_csv(rows: list[dict[str, float]]) -> bytes:
-    """The curve rows (keys CURVE_FIELDS) as CSV bytes."""
-    out = io.StringIO()
-    writer = csv.DictWriter(out, fieldnames=CURVE_FIELDS, lineterminator="\n")
-    writer.writeheader()
-    writer.writerows(rows)
-    return out.getvalue().encode()
 
 
 def train_worker(

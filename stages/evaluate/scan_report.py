@@ -23,7 +23,7 @@ from stages.core.compute import DaskParams, each_result
 from stages.core.datasets import DatasetView, load_dataset
 from stages.core.errors import InputError
 from stages.core.forecasts import ForecastsView, forecasts_view
-from stages.core.reports import SETTINGS_FILE, settings_json
+from stages.core.reports import SCAN_TABLE_FILE, SETTINGS_FILE, settings_json
 from stages.core.sequences import frames_table, read_points_by_frame
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
 from stages.evaluate.scan_metrics import FrameScore, Truth, score_dicts, score_shard
@@ -189,7 +189,7 @@ def build_report(params: ScanEvalParams, inputs: list[ForecastInput], frames: pd
         method = fi.forecasts.meta.method
         sources[method] = ", ".join(filter(None, [sources.get(method), fi.forecasts.version]))
     files = {
-        "table1.md": table_markdown(table).encode(),
+        SCAN_TABLE_FILE: table_markdown(table).encode(),
         "table1.csv": table_csv(table).encode(),
         "scan_metrics.json": json.dumps(steps, indent=2).encode(),
         SETTINGS_FILE: settings_json(settings),

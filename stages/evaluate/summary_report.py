@@ -11,17 +11,15 @@ evaluations' files.
 
 from __future__ import annotations
 
-import csv
-import io
-
 from pydantic import Field
 
 from schemas.meta import ModelMeta, ScanEvaluationMeta
 from schemas.reports import TrajectoryReport
 from stages.core.code_identity import code_identity
 from stages.core.config import StageParams
-from stages.core.reports import detection_markdown, tracking_markdown, trajectory_report
+from stages.core.reports import detection_markdown, scan_table_markdown, tracking_markdown, trajectory_report
 from stages.core.store import Artifact, ArtifactStore, ArtifactWriter
+from stages.core.training.curves import read_curve
 from stages.evaluate.table3 import TrajectoryMethod, table3_markdown, verdict
 from stages.evaluate.trajectory_report import PLOT_FILE
 
@@ -112,7 +110,7 @@ def _training_section(models: list[Artifact], choice: str | None = None) -> list
              "|---|---|---:|---:|---|---:|---:|"]
     for model in models:
         meta = model.read_meta(ModelMeta)
-        curve = list(csv.DictReader(io.StringIO(model.read_bytes("curve.csv").decode())))
+        curve = read_curve(model)
         lr = f"{float(curve[0]['lr']):g} -> {float(curve[-1]['lr']):g}"
         lines.append(f"| `{model.version}` | {meta.preset} | {curve[-1]['epoch']} | {curve[-1]['global_step']} | "
                      f"{lr} | {meta.val_cd:.3f} | {meta.identity_val_cd:.3f} |")
@@ -126,7 +124,7 @@ def summary_markdown(
     models: list[Artifact] | None = None, detection: Artifact | None = None,
 ) -> str:
     """The front page text (links are relative to the report folder)."""
-    table1 = scans.read_bytes("table1.md").decode().strip()
+    table1 = scan_table_markdown(scans).strip()
     pictures = [name for name in scans.files if name.endswith(".png")]
     report = trajectory_report(trajectories)
     versions = f"- scan evaluation `{scans.version}`, trajectory evaluation `{trajectories.version}`"

@@ -4,7 +4,6 @@ It holds no wall-clock time, so the same training gives the same bytes (the log 
 
 from __future__ import annotations
 
-import csv
 import io
 
 from stages.core.plots import pyplot
@@ -12,15 +11,6 @@ from stages.core.plots import pyplot
 CURVE_FIELDS = (
     "epoch", "global_step", "lr", "train_loss", "train_chamfer", "train_l1", "train_bce", "val_cd"
 )
-
-
-def curve_csv(rows: list[dict[str, float]]) -> bytes:
-    """The curve rows (keys CURVE_FIELDS) as CSV bytes."""
-    out = io.StringIO()
-    writer = csv.DictWriter(out, fieldnames=CURVE_FIELDS, lineterminator="\n")
-    writer.writeheader()
-    writer.writerows(rows)
-    return out.getvalue().encode()
 
 
 def curve_png(rows: list[dict[str, float]], identity_cd: float) -> bytes:

@@ -25,6 +25,7 @@ from stages.core.datasets import DatasetView, load_dataset
 from stages.core.errors import InputError
 from stages.core.store import ArtifactStore
 from stages.core.training.checkpoint import save_atomic
+from stages.core.training.curves import CURVE_FILE, curve_csv
 from stages.core.training.distributed import ProcessContext, all_reduce_sum, init_process
 from stages.core.training.prefetch import prefetched
 from stages.core.training.run import ResumableRun, amp_dtype, autocast, lr_factor, wrap_for_processes
@@ -35,7 +36,7 @@ from stages.geometry.distances import chamfer_batch
 from stages.geometry.rangemap import unproject_torch
 from stages.spfnet.checkpoint import MODEL_FILE, model_payload
 from stages.spfnet.config import TrainParams
-from stages.spfnet.curves import curve_csv, curve_png
+from stages.spfnet.curves import CURVE_FIELDS, curve_png
 from stages.spfnet.data import Batch, FrameSource, WindowSet
 from stages.spfnet.ego import EgoBases
 from stages.spfnet.losses import LossTerms, point_losses, range_losses, select_clouds
@@ -45,7 +46,7 @@ from stages.spfnet.streaming import stream_sequences
 log = logging.getLogger(__name__)
 
 RESULT_DIR = "result"
-RESULT_FILES = ("model.pt", "curve.csv", "curve.png", "metrics.json")
+RESULT_FILES = ("model.pt", CURVE_FILE, "curve.png", "metrics.json")
 
 def search_threads() -> int:
     """Threads of the loss's KD-tree searches: this process's share of the node's cores, at least torch's threads.
@@ -276,8 +277,8 @@ class TrainingRun(ResumableRun):
             return
         os.makedirs(folder, exist_ok=True)
         save_atomic(model_payload(self.core, self.params, self.spec), os.path.join(folder, MODEL_FILE))
-        with open(os.path.join(folder, "curve.csv"), "wb") as f:
-            f.write(curve_csv(self.curve))
+        with open(os.path.join(folder, CURVE_FILE), "wb") as f:
+            f.write(curve_csv(self.curve, CURVE_FIELDS))
         with open(os.path.join(folder, "curve.png"), "wb") as f:
             f.write(curve_png(self.curve, metrics["identity_val_cd"]))
         metrics |= {
