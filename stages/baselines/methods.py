@@ -105,7 +105,7 @@ def align_icp_plane(scans: list[np.ndarray], poses: np.ndarray, steps: int, conf
                     ) -> list[np.ndarray]:
     """Align-ICP (plane): Align-ICP with point-to-plane ICP between adjacent past scans."""
     plane = config.icp.model_copy(update={"objective": "point-to-plane"})
-    return warp(scans[-1], average_motion(pairwise_motions(scans, plane)), steps)
+    return align_icp(scans, poses, steps, config.model_copy(update={"icp": plane}))
 
 
 def est_ego(scans: list[np.ndarray], poses: np.ndarray, steps: int, config: MethodConfig) -> list[np.ndarray]:
@@ -145,6 +145,8 @@ def true_ego(scans: list[np.ndarray], poses: np.ndarray, future_poses: np.ndarra
 
 
 ORACLES: dict[str, Oracle] = {"true-ego": true_ego}
+
+
 class RangeMapMethod(NamedTuple):
     """A baseline made on the range map: ``forecaster``'s clouds projected, each step's empty pixels then filled
     from the last scan's range map (``fill`` "all": every pixel of it; "ground": its ground pixels)."""
